@@ -53,18 +53,56 @@ def test_batch_cost_gradient_matches_finite_differences():
     np.testing.assert_allclose(g, fd, rtol=1e-3, atol=1e-6)
 
 
+def test_sweep_cost_settle_term_is_time_outside_the_band():
+    """A start that settles scores about t_settle / T; one that falls scores 1 (never in band)."""
+    y_fall = b3.q_from_plane(P, np.radians(10.0), np.radians(40.0), 0.0, 0.3)
+    batch = og._straighten(jnp.stack([og.table53_initial()[0], y_fall]))
+    T = 3.0
+    f = jax.jit(lambda sc: og.sweep_cost(P, bs.HAND_TUNED, sc, T=T, w_settle=1.0))
+    one = lambda i: jax.tree_util.tree_map(lambda a: a[i:i + 1], batch)  # noqa: E731
+    j0, c0, s0, bad0 = f(one(0))
+    j1, c1, s1, bad1 = f(one(1))
+    assert not bool(bad0[0]) and bool(bad1[0])
+    # Table 5.3 case 1 settles in about 1 s (docs/balancer3d.md: 1.00 s at dt = 1 ms)
+    assert 0.8 < float(s0) * T < 1.3
+    assert float(s1) == 1.0
+    np.testing.assert_allclose(float(j0), float(c0) + float(s0))
+    np.testing.assert_allclose(float(j1), float(c1) + 1.0)
+
+
+def test_search_swivel_never_returns_a_worse_set():
+    batch = jax.tree_util.tree_map(lambda a: a[:3], og.scenario_batch(P, n_random=0))
+    kw = dict(T=0.6, save_every=5)
+    best, hist = og.search_swivel(P, bs.HAND_TUNED, batch, steps=3, simplex=0.2, log=None, **kw)
+    costs = [h[1] for h in hist]
+    assert all(b <= a for a, b in zip(costs[:-1], costs[1:], strict=True))
+    f = jax.jit(lambda k: og.sweep_cost(P, bs.SwivelGains(*k), batch, **kw)[0])
+    c_best = float(f(jnp.stack(list(best))))
+    assert c_best <= float(f(jnp.stack(list(bs.HAND_TUNED))))
+    np.testing.assert_allclose(c_best, costs[-1])
+    # signs of the starting set are kept
+    assert np.all(np.sign([float(x) for x in best]) == np.sign([float(x) for x in bs.HAND_TUNED]))
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="measured: the optimised set wins on the batch cost but "
-                   "not on the 1000-draw success rate (68.8 % vs 69.7 %); see docs/balancer3d.md")
+@pytest.mark.xfail(strict=False, reason="measured: the optimised set wins on the training batch "
+                   "cost (2.762 vs 3.026) and the held-out success rate (71.1 % vs 69.7 %) but "
+                   "not on the median settling time (1.12 s vs 1.10 s); see docs/balancer3d.md")
 def test_optimised_set_vs_hand_tuned_batch_and_1000_draws():
-    """The claim of docs/balancer3d.md, re-measured in one run (several minutes)."""
+    """The claim of docs/balancer3d.md, re-measured in one run (a few minutes): the committed
+    optimised set beats the hand-tuned one on the batch cost of its training batch (`jaxbal
+    tune-swivel`'s default: Table 5.3, 300 random starts of seed 0, two ramps) and on 1000
+    held-out robustness draws (seed 1000): higher success rate, shorter median settling time."""
     opt = bs.load_swivel_gains("balancer3d", "swivel_optimised")
-    batch = og.scenario_batch(P)
-    cost = jax.jit(lambda k: og.batch_cost(P, bs.SwivelGains(*k), batch)[0])
-    c_hand = float(cost(jnp.stack(list(bs.HAND_TUNED))))
-    c_opt = float(cost(jnp.stack(list(opt))))
+    batch = og.scenario_batch(P, seed=0, n_random=300)
+    cost = jax.jit(lambda k: og.sweep_cost(P, bs.SwivelGains(*k), batch))
+    j_hand, c_hand, s_hand, _ = (float(x.sum()) for x in cost(jnp.stack(list(bs.HAND_TUNED))))
+    j_opt, c_opt, s_opt, _ = (float(x.sum()) for x in cost(jnp.stack(list(opt))))
     rob = og.robustness(P, {"hand": bs.HAND_TUNED, "opt": opt}, n=1000, seed=1000)
-    print(f"batch cost hand {c_hand:.4f} opt {c_opt:.4f}; success hand "
-          f"{rob['sets']['hand']['success_rate']:.3f} opt {rob['sets']['opt']['success_rate']:.3f}")
+    h, o = rob["sets"]["hand"], rob["sets"]["opt"]
+    print(f"batch cost hand {c_hand:.4f} opt {c_opt:.4f}; sweep cost hand {j_hand:.4f} opt "
+          f"{j_opt:.4f}; success hand {h['success_rate']:.3f} opt {o['success_rate']:.3f}; "
+          f"median settle hand {h['settle_median_s']:.3f} opt {o['settle_median_s']:.3f}")
     assert c_opt < c_hand
-    assert rob["sets"]["opt"]["success_rate"] > rob["sets"]["hand"]["success_rate"]
+    assert o["success_rate"] > h["success_rate"]
+    assert o["settle_median_s"] < h["settle_median_s"]

@@ -56,22 +56,50 @@ def _tune_swivel(args) -> int:
     from jaxbal.optimise import gains as og
     from jaxbal.robots import balancer3d as b3
 
-    if args.steps < 1 or args.n_robust < 1:
-        raise ValueError("--steps and --n-robust must be positive")
+    sweep = args.objective == "sweep"
+    if args.steps is None:
+        args.steps = 25 if sweep else 20
+    if args.n_random is None:
+        args.n_random = 300 if sweep else 12
+    if args.steps < 1 or args.n_robust < 1 or args.n_random < 0:
+        raise ValueError("--steps and --n-robust must be positive, --n-random not negative")
+    if sweep and not args.simplex > 0:
+        raise ValueError(f"--simplex must be positive, got {args.simplex}")
     t_start = time.perf_counter()
     p = b3.load_params(args.config)
     batch = og.scenario_batch(p, seed=args.seed, n_random=args.n_random)
     hand = bs.HAND_TUNED
-    print(f"tune-swivel: batch of {batch.y0.shape[0]} scenarios; optimising from {list(map(float, hand))}")
-    best, history = og.optimise_swivel(p, hand, batch, steps=args.steps, lr=args.lr,
-                                       objective=args.objective)
+    print(f"tune-swivel: batch of {batch.y0.shape[0]} scenarios (random starts: seed "
+          f"{args.seed}); optimising from {list(map(float, hand))} by "
+          f"{'Nelder-Mead on the sweep cost' if sweep else 'Adam on the ' + args.objective + ' cost'}")
+    if sweep:
+        best, history = og.search_swivel(p, hand, batch, steps=args.steps, simplex=args.simplex,
+                                         w_settle=args.w_settle)
+    else:
+        best, history = og.optimise_swivel(p, hand, batch, steps=args.steps, lr=args.lr,
+                                           objective=args.objective)
+    t_search = time.perf_counter() - t_start
     import jax
 
-    cost = jax.jit(lambda k: og.batch_cost(p, bs.SwivelGains(*k), batch))
-    c_hand, per_hand, bad_hand = cost(jnp.stack(list(hand)))
-    c_opt, per_opt, bad_opt = cost(jnp.stack(list(best)))
+    cost = jax.jit(lambda k: og.sweep_cost(p, bs.SwivelGains(*k), batch, w_settle=args.w_settle))
+    j_hand, c_hand, s_hand, bad_hand = cost(jnp.stack(list(hand)))
+    j_opt, c_opt, s_opt, bad_opt = cost(jnp.stack(list(best)))
+    _, per_hand, _ = jax.jit(lambda k: og.batch_cost(p, bs.SwivelGains(*k), batch))(
+        jnp.stack(list(hand)))
+    _, per_opt, _ = jax.jit(lambda k: og.batch_cost(p, bs.SwivelGains(*k), batch))(
+        jnp.stack(list(best)))
     print(f"batch cost: hand-tuned {float(c_hand):.6g} ({int(bad_hand.sum())} diverged), "
           f"optimised {float(c_opt):.6g} ({int(bad_opt.sum())} diverged)")
+    print(f"sweep cost (batch cost + {args.w_settle:g} x settle term): hand-tuned "
+          f"{float(j_hand):.6g} (settle term {float(s_hand):.4f}), optimised {float(j_opt):.6g} "
+          f"(settle term {float(s_opt):.4f})")
+    ref = og.scenario_batch(p, seed=0, n_random=12)
+    ref_cost = jax.jit(lambda k: og.batch_cost(p, bs.SwivelGains(*k), ref))
+    r_hand, _, rbad_hand = ref_cost(jnp.stack(list(hand)))
+    r_opt, _, rbad_opt = ref_cost(jnp.stack(list(best)))
+    print(f"17-scenario reference batch cost: hand-tuned {float(r_hand):.6g} "
+          f"({int(rbad_hand.sum())} diverged), optimised {float(r_opt):.6g} "
+          f"({int(rbad_opt.sum())} diverged)")
     rob = og.robustness(p, {"hand_tuned": hand, "optimised": best}, n=args.n_robust,
                         seed=args.seed + 1000)
     summary = {}
@@ -90,6 +118,15 @@ def _tune_swivel(args) -> int:
         "settle_median_optimised_s": summary["optimised"]["settle_median_s"],
         "settle_p90_hand_tuned_s": summary["hand_tuned"]["settle_p90_s"],
         "settle_p90_optimised_s": summary["optimised"]["settle_p90_s"],
+        "sweep_cost_hand_tuned": float(j_hand),
+        "sweep_cost_optimised": float(j_opt),
+        "settle_term_hand_tuned": float(s_hand),
+        "settle_term_optimised": float(s_opt),
+        "reference_batch_cost_hand_tuned": float(r_hand),
+        "reference_batch_cost_optimised": float(r_opt),
+        "reference_batch_diverged_hand_tuned": int(rbad_hand.sum()),
+        "reference_batch_diverged_optimised": int(rbad_opt.sum()),
+        "search_time_s": t_search,
         "wall_time_s": time.perf_counter() - t_start,
     }
     import matplotlib
@@ -99,8 +136,8 @@ def _tune_swivel(args) -> int:
 
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
     ax[0].plot([h[0] for h in history], [h[1] for h in history], "o-")
-    ax[0].set_xlabel("Adam step")
-    ax[0].set_ylabel("batch cost")
+    ax[0].set_xlabel("Nelder-Mead iteration" if sweep else "Adam step")
+    ax[0].set_ylabel("sweep cost (best so far)" if sweep else "batch cost")
     ax[0].set_yscale("log")
     bins = np.linspace(0, rob["T"], 31)
     for name, r in rob["sets"].items():
@@ -120,10 +157,14 @@ def _tune_swivel(args) -> int:
         config={"hand_tuned": [float(x) for x in hand], "optimised": [float(x) for x in best],
                 "steps": args.steps, "lr": args.lr, "seed": args.seed,
                 "n_random": args.n_random, "n_robust": args.n_robust,
-                "objective": args.objective,
+                "objective": args.objective, "simplex": args.simplex,
+                "w_settle": args.w_settle,
+                "training_draws_seed": args.seed, "robustness_draws_seed": args.seed + 1000,
                 "robustness": {k: v for k, v in rob.items() if k not in ("sets", "draws")},
                 "robustness_sets": summary, "history": history},
-        notes="Produced by `jaxbal tune-swivel`. Gains are (k1, k2, k3, k4) of (5.35).",
+        notes="Produced by `jaxbal tune-swivel`. Gains are (k1, k2, k3, k4) of (5.35). The "
+              "batch's random starts (seed `seed`) and the robustness draws (seed `seed` + 1000) "
+              "are different draws from the same distribution: the sweep is held out.",
         chapter="Chapter 5: 3D balancer",
     )
     print(f"optimised gains: {[float(x) for x in best]}")
@@ -143,12 +184,22 @@ def register(sub) -> None:
                             "them with the hand-tuned set")
     t.add_argument("--out", required=True, help="output folder")
     t.add_argument("--config", default="balancer3d")
-    t.add_argument("--steps", type=int, default=20, help="Adam steps (default 20)")
+    t.add_argument("--steps", type=int, default=None,
+                   help="Nelder-Mead iterations (objective sweep, default 25) or Adam steps "
+                        "(default, lean; default 20)")
     t.add_argument("--lr", type=float, default=0.1, help="Adam learning rate on log|k|")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--n-random", type=int, default=12, help="random starts in the batch")
+    t.add_argument("--seed", type=int, default=0,
+                   help="seed of the batch's random starts; the robustness sweep uses seed + 1000")
+    t.add_argument("--n-random", type=int, default=None,
+                   help="random starts in the batch (default 300 for sweep, 12 otherwise)")
     t.add_argument("--n-robust", type=int, default=1000, help="draws of the robustness sweep")
-    t.add_argument("--objective", choices=("default", "lean"), default="default",
-                   help="optimised cost: 'default' (tilt, balance error, bend, torque, tracking; "
-                        "falls penalised) or 'lean' (capped lean of the links, falls included)")
+    t.add_argument("--objective", choices=("sweep", "default", "lean"), default="sweep",
+                   help="optimised cost: 'sweep' (batch cost plus time outside the 2 deg "
+                        "upright band, by Nelder-Mead), 'default' (tilt, balance error, bend, "
+                        "torque, tracking; falls penalised; Adam) or 'lean' (capped lean of the "
+                        "links, falls included; Adam)")
+    t.add_argument("--simplex", type=float, default=0.3,
+                   help="Nelder-Mead initial simplex size in log|k| (objective sweep)")
+    t.add_argument("--w-settle", type=float, default=10.0,
+                   help="weight of the time-outside-the-band term of the sweep cost")
     t.set_defaults(func=_tune_swivel)

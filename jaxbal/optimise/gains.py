@@ -1,8 +1,7 @@
 """Swivel-gain search for the 3D balancer's bend–swivel controller (thesis §5.5, future work).
 
-The thesis tuned the swivel gains k1…k4 of (5.35) by hand. Here they are found by gradient
-descent (optax Adam, forward-mode gradients: there are only four parameters) on a batch of
-scenarios simulated together with ``vmap``:
+The thesis tuned the swivel gains k1…k4 of (5.35) by hand. Here they are searched for on a
+batch of scenarios simulated together with ``vmap``:
 
 * the three straightening motions of Table 5.3,
 * random tilted, bent, slightly unbalanced stationary starts (straightening),
@@ -14,6 +13,13 @@ The cost (:func:`batch_cost`) is the time average, over the batch, of
 disturbance would be not to rotate at all). The magnitudes are optimised in log space with the
 signs of the starting set fixed. A diverged scenario costs a fixed penalty (see
 :func:`batch_cost`).
+
+Two searches: :func:`optimise_swivel`, Adam (optax) with forward-mode gradients of the batch
+cost or of a capped-lean cost, and :func:`search_swivel`, Nelder–Mead on :func:`sweep_cost`
+(the batch cost plus the time spent outside the upright band, i.e. what the robustness sweep
+measures) over a large batch of random starts. Only the second improves the robustness sweep:
+the sweep's failures are all rollouts whose knee folds to ψ ≈ 180° (a singular configuration of
+the double-Cardan knee, where the state blows up), a jump of the cost that gradients do not see.
 
 :func:`robustness` simulates any number of gain sets on the same random initial conditions
 (success rate and settling time to the upright configuration), so that two sets are compared in
@@ -44,6 +50,8 @@ __all__ = [
     "simulate",
     "batch_cost",
     "optimise_swivel",
+    "sweep_cost",
+    "search_swivel",
     "upright_error",
     "robustness",
 ]
@@ -155,8 +163,8 @@ def simulate(p: b3.Params, gains: bs.SwivelGains, sc: Scenario, *, dt: float, T:
                tr.t_diverged)
 
 
-def _scenario_cost(p, gains, sc, dt, T, save_every, w: CostWeights):
-    s = simulate(p, gains, sc, dt=dt, T=T, save_every=save_every)
+def _default_cost(s: Sim, sc: Scenario, w: CostWeights):
+    """The default cost of rollout ``s`` and the mask of its finite, pre-divergence samples."""
     pl = s.plane
     integrand = (pl.gamma**2 + (pl.x_err / w.x_scale) ** 2 + (pl.psi - sc.psi_d) ** 2
                  + w.w_tau * jnp.sum(s.tau**2, -1)
@@ -168,7 +176,12 @@ def _scenario_cost(p, gains, sc, dt, T, save_every, w: CostWeights):
     n = integrand.shape[0]
     capped = jnp.minimum(jnp.where(ok, integrand, 0.0), w.penalty)
     c = (jnp.sum(capped) + w.penalty * jnp.sum(~ok)) / n
-    return c, s.diverged
+    return c, ok
+
+
+def _scenario_cost(p, gains, sc, dt, T, save_every, w: CostWeights):
+    s = simulate(p, gains, sc, dt=dt, T=T, save_every=save_every)
+    return _default_cost(s, sc, w)[0], s.diverged
 
 
 def _scenario_lean_cost(p, gains, sc, dt, T, save_every, w: CostWeights):
@@ -269,6 +282,106 @@ def optimise_swivel(p: b3.Params, start: bs.SwivelGains, batch: Scenario, *, ste
         upd, state = opt.update(g, state, w)
         w = optax.apply_updates(w, upd)
     return to_gains(best_w), history
+
+
+def _scenario_costs(p, gains, sc, dt, T, save_every, w: CostWeights, band):
+    """One rollout, two costs: the default cost of :func:`_scenario_cost` and the fraction of the
+    samples at which the upright error (:func:`upright_error`) is outside ``band`` (a sample
+    after a divergence counts as outside)."""
+    s = simulate(p, gains, sc, dt=dt, T=T, save_every=save_every)
+    c, ok = _default_cost(s, sc, w)
+    err = jax.vmap(upright_error)(s.y)
+    outside = jnp.mean(~(ok & (err <= band)))
+    return c, outside, s.diverged
+
+
+def sweep_cost(p: b3.Params, gains: bs.SwivelGains, batch: Scenario, *, dt: float = 2e-3,
+               T: float = 3.0, save_every: int = 5, weights: CostWeights | None = None,
+               band_deg: float = 2.0, w_settle: float = 10.0):
+    """The cost that :func:`search_swivel` minimises: what the acceptance check compares, on the
+    training batch.
+
+    ``J = batch cost`` (:func:`batch_cost`, the mean default cost, falls at the penalty rate)
+    ``+ w_settle * mean over the straightening scenarios of the fraction of [0, T] spent outside
+    the band``. The second term is the robustness sweep's measure (:func:`robustness`) in one
+    number: a start that settles at ``t_s`` scores about ``t_s / T``, one that falls (or never
+    settles) scores 1, so it rewards a higher success rate and a shorter settling time.
+    Ramps (``theta_on = 1``) are crouched on purpose and do not enter the second term.
+
+    Returns ``(J, batch cost, settle term, per-scenario diverged flags)``.
+    """
+    weights = CostWeights() if weights is None else weights
+    band = jnp.radians(band_deg)
+    c, out, bad = jax.vmap(
+        lambda sc: _scenario_costs(p, gains, sc, dt, T, save_every, weights, band))(batch)
+    straight = 1.0 - batch.theta_on
+    settle = jnp.sum(straight * out) / jnp.maximum(jnp.sum(straight), 1.0)
+    return jnp.mean(c) + w_settle * settle, jnp.mean(c), settle, bad
+
+
+def search_swivel(p: b3.Params, start: bs.SwivelGains, batch: Scenario, *, steps: int = 25,
+                  simplex: float = 0.3, dt: float = 2e-3, T: float = 3.0, save_every: int = 5,
+                  weights: CostWeights | None = None, band_deg: float = 2.0,
+                  w_settle: float = 10.0, log=print):
+    """Derivative-free search (Nelder–Mead on ``log |k_i|``, signs of ``start`` kept) of
+    :func:`sweep_cost` over ``batch``.
+
+    Gradients cannot see the falls that decide the robustness sweep (a fall is a jump of the
+    cost, and the trajectories just before one pass the folded knee, ψ → 180°, where the
+    tangents blow up), so the search compares cost values only. Each evaluation is one jitted,
+    vmapped simulation of the whole batch. The initial simplex is ``start`` and ``start`` with
+    one ``log |k_i|`` raised by ``simplex``; each of ``steps`` iterations costs one to six
+    evaluations. The best point never gets worse.
+
+    Returns ``(best gains, history)``; history lists ``(iteration, best cost, best gains)``.
+    """
+    signs = np.sign(np.array([float(x) for x in start]))
+    w0 = np.log(np.abs(np.array([float(x) for x in start])))
+
+    def to_gains(w):
+        return bs.SwivelGains(*(jnp.asarray(signs * np.exp(w))))
+
+    jcost = jax.jit(lambda k: sweep_cost(p, bs.SwivelGains(*k), batch, dt=dt, T=T,
+                                         save_every=save_every, weights=weights,
+                                         band_deg=band_deg, w_settle=w_settle)[0])
+    n_eval = [0]
+
+    def f(w):
+        n_eval[0] += 1
+        c = float(jcost(jnp.asarray(signs * np.exp(w))))
+        return c if np.isfinite(c) else float("inf")
+
+    dim = w0.size
+    X = [w0] + [w0 + simplex * np.eye(dim)[i] for i in range(dim)]
+    F = [f(x) for x in X]
+    history = []
+    for it in range(steps):
+        order = np.argsort(F, kind="stable")
+        X, F = [X[i] for i in order], [F[i] for i in order]
+        history.append((it, F[0], [float(x) for x in to_gains(X[0])]))
+        if log:
+            log(f"  iteration {it:3d}: cost {F[0]:.6g}  gains "
+                f"{[round(float(x), 4) for x in to_gains(X[0])]}  ({n_eval[0]} evaluations)")
+        xc = np.mean(X[:-1], axis=0)
+        xr = xc + (xc - X[-1])
+        fr = f(xr)
+        if fr < F[0]:
+            xe = xc + 2.0 * (xc - X[-1])
+            fe = f(xe)
+            X[-1], F[-1] = (xe, fe) if fe < fr else (xr, fr)
+        elif fr < F[-2]:
+            X[-1], F[-1] = xr, fr
+        else:
+            xk = xc + 0.5 * ((xr if fr < F[-1] else X[-1]) - xc)
+            fk = f(xk)
+            if fk < min(fr, F[-1]):
+                X[-1], F[-1] = xk, fk
+            else:  # shrink towards the best point
+                X = [X[0]] + [X[0] + 0.5 * (x - X[0]) for x in X[1:]]
+                F = [F[0]] + [f(x) for x in X[1:]]
+    i = int(np.argmin(F))
+    history.append((steps, F[i], [float(x) for x in to_gains(X[i])]))
+    return to_gains(X[i]), history
 
 
 def upright_error(y) -> jax.Array:

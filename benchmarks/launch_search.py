@@ -11,7 +11,9 @@ Usage: ``python benchmarks/launch_search.py --json out/bench_launch.json [--seed
 
 ``--map N`` instead draws the batched map: hop length and success over an N x N grid of
 (q1, dq2) around a launch state (the other two components fixed), N^2 hops in one vmapped,
-jitted call, saved as JSON/NPZ and a picture next to ``--json``.
+jitted function, evaluated in chunks of ``--chunk`` hops (one vmap over all N^2 hops at once
+ran for more than 49 min on the 2-core machine without finishing; chunks keep the working set
+in cache), saved as JSON/NPZ and a picture next to ``--json``.
 """
 
 from __future__ import annotations
@@ -44,14 +46,26 @@ def hop_map(params, args) -> int:
     etas = np.tile(base, (n * n, 1))
     etas[:, 0], etas[:, 3] = Q1.ravel(), DQ2.ravel()
     batch_fn, _ = make_hop_fn(params, hop_length=args.target)
+    from tqdm import tqdm
+
+    chunk = min(args.chunk, n * n)
+    pad = (-len(etas)) % chunk
+    etas_p = np.vstack([etas, np.repeat(etas[-1:], pad, 0)])
     t0 = time.perf_counter()
-    s = batch_fn(jnp.asarray(etas))
-    hl = np.asarray(s["hop_length_m"]).reshape(n, n)
-    ok = np.asarray(s["rebalanced"]).reshape(n, n)
+    parts = []
+    for k in tqdm(range(0, len(etas_p), chunk), desc="hop map", unit="chunk"):
+        s = batch_fn(jnp.asarray(etas_p[k:k + chunk]))
+        parts.append({key: np.asarray(s[key]) for key in ("hop_length_m", "rebalanced",
+                                                          "landing_capture_error_m")})
+    s = {key: np.concatenate([p[key] for p in parts])[: n * n] for key in parts[0]}
+    hl = s["hop_length_m"].reshape(n, n)
+    ok = s["rebalanced"].reshape(n, n)
+    xi = s["landing_capture_error_m"].reshape(n, n)
     wall = time.perf_counter() - t0
     stem = os.path.splitext(os.path.abspath(args.json))[0]
-    np.savez(stem + ".npz", q1=q1, dq2=dq2, hop_length_m=hl, rebalanced=ok, base=base)
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    np.savez(stem + ".npz", q1=q1, dq2=dq2, hop_length_m=hl, rebalanced=ok, base=base,
+             landing_capture_error_m=xi)
+    fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(16, 4.2), sharey=True)
     m = a1.pcolormesh(q1, dq2, np.where(np.isfinite(hl), hl, np.nan), shading="nearest",
                       cmap="viridis", vmin=0.0, vmax=1.0)
     fig.colorbar(m, ax=a1, label="hop length (m)")
@@ -60,13 +74,18 @@ def hop_map(params, args) -> int:
     m2 = a2.pcolormesh(q1, dq2, err, shading="nearest", cmap="magma_r", vmin=0, vmax=20)
     fig.colorbar(m2, ax=a2, label="|hop - 0.5 m| (mm), rebalancing hops only")
     a2.set_title(f"rebalancing hops: {ok.mean():.1%} of {n * n}")
-    for a in (a1, a2):
+    m3 = a3.pcolormesh(q1, dq2, np.clip(xi, -0.3, 0.3), shading="nearest", cmap="coolwarm",
+                       vmin=-0.3, vmax=0.3)
+    a3.contour(q1, dq2, ok.astype(float), levels=[0.5], colors="k", linewidths=0.8)
+    fig.colorbar(m3, ax=a3, label="capture-point offset at touch-down $\\xi$ (m)")
+    a3.set_title("landing capture error (black: rebalancing set)")
+    for a in (a1, a2, a3):
         a.set_xlabel("$q_1$ of the launch state (rad)")
     a1.set_ylabel("$\\dot q_2$ of the launch state (rad/s)")
-    fig.suptitle(f"{n * n} hops in one vmapped call ({wall:.0f} s); q2, dq1 fixed at "
+    fig.suptitle(f"{n * n} hops, vmapped in chunks of {chunk} ({wall:.0f} s); q2, dq1 fixed at "
                  f"{base[1]:.4f}, {base[2]:.4f}")
     fig.savefig(stem + ".png", dpi=110, bbox_inches="tight")
-    out = {"n_hops": n * n, "wall_s": wall, "hops_per_s": n * n / wall,
+    out = {"n_hops": n * n, "chunk": chunk, "wall_s": wall, "hops_per_s": n * n / wall,
            "rebalanced_fraction": float(ok.mean()),
            "within_1mm_fraction": float(np.mean(ok & (np.abs(hl - args.target) <= 1e-3))),
            "base_eta": base.tolist(), "q1_range": [q1[0], q1[-1]],
@@ -83,9 +102,11 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--target", type=float, default=0.5)
     ap.add_argument("--tol", type=float, default=1e-3)
-    ap.add_argument("--starts", type=int, default=8)
+    ap.add_argument("--starts", type=int, default=1,
+                    help="launch states refined together by the gradient search")
     ap.add_argument("--batch", type=int, default=32, help="trial-and-error batch per call")
     ap.add_argument("--map", type=int, default=0, help="draw an N x N map instead (N^2 hops)")
+    ap.add_argument("--chunk", type=int, default=256, help="hops per vmapped call in --map")
     args = ap.parse_args(argv)
     params, _ = hop.load_params()
     if args.map:
@@ -98,9 +119,7 @@ def main(argv=None) -> int:
     from jaxbal.optimise.launch import sample_box
 
     batch_fn(jnp.asarray(sample_box(np.random.default_rng(99), args.batch)))
-    batch_fn(jnp.asarray(sample_box(np.random.default_rng(99), args.starts)))
-    batch_fn(jnp.asarray(sample_box(np.random.default_rng(99), 1)))
-    jac_fn(jnp.asarray(sample_box(np.random.default_rng(99), 1)[0]))
+    jac_fn(jnp.asarray(sample_box(np.random.default_rng(99), args.starts)))
     compile_s = time.perf_counter() - t0
     rows = []
     for seed in range(args.seeds):

@@ -127,14 +127,15 @@ def hop_figures(out):
     # 2. the launch state found by the gradient search, starting from the thesis's one
     batch_fn, jac_fn = make_hop_fn(P, hop_length=L_H, launch_duration=DUR, h=sim["h"])
     t0 = time.perf_counter()
-    res = search_launch(batch_fn, jac_fn, L_H, seed=0, starts=8, x0=THESIS_ETA, progress=False)
+    res = search_launch(batch_fn, jac_fn, L_H, seed=0, starts=1, x0=THESIS_ETA, progress=False)
     search_s = time.perf_counter() - t0
     eta_show = res.eta if res.eta is not None else np.asarray(THESIS_ETA)
     run = sim_fn(jnp.asarray(eta_show))
     summ = _np(hop_summary(P, run))
 
     keys = ["eta_actual", "takeoff_time_s", "flight_duration_s", "hop_length_m",
-            "final_foot_x_m", "total_slip_m", "max_abs_torque_nm", "rebalanced", "final_q"]
+            "final_foot_x_m", "total_slip_m", "max_abs_torque_nm", "rebalanced", "final_q",
+            "landing_capture_error_m", "tep_min"]
     record = {k: thesis[k] for k in keys}
     record.update({"eta_desired": THESIS_ETA, "hop_length_target_m": L_H,
                    "landing_time_s": thesis["landing_time_s"],
@@ -268,7 +269,61 @@ def hop_figures(out):
           "final_q": summ["final_q"]},
          notes=f"Torque limit {P.tau_max:g} N m.")
     _animate(out, body, t, q, fy, fx)
+    _thesis_eta_sweep(out, P, sim, THESIS_ETA, DUR, save)
     return record
+
+
+def _thesis_eta_sweep(out, P, sim, eta, dur, save):
+    """fig4.9: the thesis's launch state, hop vs commanded L_H, with our launch and ideal."""
+    from jaxbal.hopsim import default_settings, hop_summary, simulate_hop
+
+    L = np.round(np.arange(0.36, 0.601, 0.02), 4)
+
+    def make(ideal):
+        def one(lh):
+            s = default_settings(eta_d=jnp.asarray(eta), hop_length=lh, pole_balance=5.0)
+            run = simulate_hop(P, s, h=sim["h"], period=sim["period"], save_every=50,
+                               checkpoint=False, launch_duration=dur, from_launch_state=ideal)
+            return hop_summary(P, run)
+
+        return _np(jax.jit(jax.vmap(one))(jnp.asarray(L)))
+
+    ours, ideal = make(False), make(True)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+    for r, lab, mk in ((ours, "launch tracked from rest (ours)", "o"),
+                       (ideal, "exact take-off at $\\eta^d$", "s")):
+        ok = r["rebalanced"].astype(bool)
+        line = a1.plot(L, r["hop_length_m"], "-", lw=0.8)[0]
+        a1.scatter(L[ok], r["hop_length_m"][ok], marker=mk, color=line.get_color(), label=lab)
+        a1.scatter(L[~ok], r["hop_length_m"][~ok], marker=mk, facecolors="none",
+                   edgecolors=line.get_color())
+        a2.plot(L, r["landing_capture_error_m"], mk + "-", color=line.get_color(), ms=4)
+    a1.axhline(0.5, color="k", ls="--", lw=0.8)
+    a1.set_ylabel("hop length (m)")
+    a1.legend(fontsize=8, title="filled: rebalances", title_fontsize=8)
+    a2.axhspan(-0.06, 0.04, color="g", alpha=0.12, label="rebalancing band (measured)")
+    a2.set_ylabel("capture error at touch-down $\\xi$ (m)")
+    a2.set_xlabel("commanded hop length $L_H$ of (4.11) (m)")
+    a2.legend(fontsize=8)
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    a1.set_title(f"Thesis launch state {list(eta)}: which commanded hops rebalance")
+
+    def band(r):
+        ok = r["rebalanced"].astype(bool)
+        return [float(r["hop_length_m"][ok].min()), float(r["hop_length_m"][ok].max())] \
+            if ok.any() else None
+
+    save("fig4.9", "Thesis launch state: rebalancing hops vs commanded hop length", fig,
+         {"commanded_hop_lengths_m": L, "rebalancing_hops_ours_m": band(ours),
+          "rebalancing_hops_exact_takeoff_m": band(ideal),
+          "capture_error_ours_m": ours["landing_capture_error_m"],
+          "capture_error_exact_takeoff_m": ideal["landing_capture_error_m"],
+          "tep_ours": float(ours["tep_min"][0])},
+         notes="Ours: launch from rest tracking the time-reversed reference (TEP as given), "
+               "then flight and landing. Exact take-off: the hop started at eta^d itself, "
+               "which isolates the launch-tracking error. Hollow markers: the robot falls "
+               "after landing.")
 
 
 def _animate(out, body, t, q, fy, fx, fps=25):

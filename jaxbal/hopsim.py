@@ -16,9 +16,10 @@ import jax.numpy as jnp
 
 from jaxbal.control import hopping as hc
 from jaxbal.integrate import Trajectory, sampled_rollout
+from jaxbal.robots import balancer2d as b2d
 from jaxbal.robots import hopper2d as hop
 
-__all__ = ["HopRun", "simulate_hop", "hop_summary", "default_settings"]
+__all__ = ["HopRun", "simulate_hop", "hop_summary", "landing_capture_error", "default_settings"]
 
 THESIS_ETA = (2.04, -1.45, -4.4, 7.5)
 
@@ -41,11 +42,17 @@ def default_settings(eta_d=THESIS_ETA, hop_length=0.5, pole_track=7.0, pole_bala
 def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=1e-4, period=1e-3,
                  t_after=2.0, t_balance=3.0, save_every=1, checkpoint=True,
                  max_launch=3.0, feedforward=True, save_controller=False,
-                 launch_duration=None) -> HopRun:
+                 launch_duration=None, from_launch_state=False) -> HopRun:
     """Simulate one hop: launch (reference duration), then ``t_after`` seconds of flight+balance.
 
     The simulated horizon is fixed (``max_launch + t_after``) so that the function can be
     vmapped over launch states; a launch reference longer than ``max_launch`` is cut.
+
+    ``from_launch_state`` skips the launch: the robot starts exactly at ``eta_d`` with the foot
+    on the ground surface (foot at rest, joints at the rates of eta_d) and the flight law takes
+    over at t = 0. This is the
+    hop an ideal launch would give, which separates what the launch state implies from how well
+    the launch tracking reaches it.
     """
     n_sub = int(round(period / h))
     ref = hc.launch_reference(params.body, settings.eta_d, pole=settings.pole_reference,
@@ -56,6 +63,9 @@ def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=1e-4, 
     # start: the reference's first configuration is near upright; the robot starts exactly
     # upright, at rest, standing at its static penetration
     x0 = hop.stance_state(params, jnp.array([jnp.pi / 2, 0.0]))
+    if from_launch_state:
+        ref = ref._replace(k_cut=jnp.zeros_like(ref.k_cut))
+        x0 = hop.stance_state(params, settings.eta_d[:2], settings.eta_d[2:], settled=False)
     n_periods = int(round((max_launch + t_after) / period))
     n_periods -= n_periods % save_every
     ctrl = hc.hop_controller(params, settings, ref, feedforward=feedforward)
@@ -64,6 +74,25 @@ def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=1e-4, 
                            n_periods=n_periods, save_every=save_every, checkpoint=checkpoint,
                            bound=1e4, save_controller=save_controller)
     return HopRun(traj=traj, ref=ref, settings=settings)
+
+
+def landing_capture_error(params: hop.HopperParams, land_state):
+    """Offset of the capture point from the foot at touch-down, ``xi = X - L / (c sqrt(g Y))``.
+
+    ``land_state = (X, Y, dX, L, ...)`` is recorded by the hop controller at the touch-down tick:
+    the CoM offset (X, Y) from the foot and the angular momentum L about the foot, which the
+    impact leaves unchanged (the impulse acts at the foot). Treating the robot as a point-mass
+    inverted pendulum of height Y (``L = -c Y v_x``, ``omega = sqrt(g / Y)``), ``xi = X +
+    v_x / omega`` is the instantaneous capture point of Pratt et al. (2006) / the extrapolated
+    CoM of Hof et al. (2005): the robot can come to rest over the foot only if ``xi`` is near
+    zero. Measured over random launch states in twice the thesis's box, the hops that rebalance
+    have ``xi`` in about [-0.06, 0.04] m (docs/hopper.md), so ``xi`` is a smooth, differentiable
+    stand-in for the yes/no "rebalanced" in the launch search.
+    """
+    k = b2d.coefficients(params.body)
+    X, Y, L = land_state[..., 0], land_state[..., 1], land_state[..., 3]
+    Y = jnp.maximum(Y, 1e-3)
+    return X - L / (k.c * jnp.sqrt(params.body.g * Y))
 
 
 def hop_summary(params: hop.HopperParams, run: HopRun) -> dict:
@@ -78,6 +107,7 @@ def hop_summary(params: hop.HopperParams, run: HopRun) -> dict:
                   & (jnp.max(jnp.abs(dqf[2:])) < 0.01) & ~run.traj.diverged)
     hop_len = c.x_land - c.x_liftoff
     return {
+        "landing_capture_error_m": landing_capture_error(params, c.land_state),
         "eta_actual": c.eta_actual,
         "tep_min": c.tep_min,
         "launch_duration_s": run.ref.duration,

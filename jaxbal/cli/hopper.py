@@ -39,7 +39,7 @@ def _optimise_launch(args) -> int:
 
     h = res.history
     fig, ax = plt.subplots(figsize=(6.5, 4))
-    for stage, marker in (("screen", "o"), ("newton", "s"), ("step", "^")):
+    for stage, marker in (("start", "o"), ("newton", "s")):
         pts = [(r["hops"], abs(r["error_m"]) * 1e3, r["rebalanced"]) for r in h
                if r["stage"] == stage and np.isfinite(r["error_m"])]
         if pts:
@@ -69,11 +69,13 @@ def register(sub) -> None:
     p = sub.add_parser("optimise-launch",
                        help="find a launch state for a given hop length by gradient descent")
     p.add_argument("--hop-length", type=float, required=True, help="target hop length, m")
-    p.add_argument("--starts", type=int, default=16, help="launch states screened per round")
+    p.add_argument("--starts", type=int, default=16,
+                   help="launch states refined together (one vmapped hop-with-gradient each "
+                        "per iteration)")
     p.add_argument("--out", required=True, help="output folder (launch.json, launch.png)")
     p.add_argument("--tol", type=float, default=1e-3, help="success tolerance, m (1 mm)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--rounds", type=int, default=8, help="screening rounds before giving up")
+    p.add_argument("--rounds", type=int, default=8, help="iterations before giving up")
     p.add_argument("--box-scale", type=float, default=2.0,
                    help="size of the screening box relative to the thesis's range (default 2)")
     p.add_argument("--config", default="hopper2d", help="hopper parameter file")

@@ -177,6 +177,7 @@ class HopPhase(NamedTuple):
     y_prev: jax.Array
     x_prev: jax.Array
     vy_switch: jax.Array
+    land_state: jax.Array  # (X, Y, dX, L, q1, q2, dq1, dq2) at the touch-down tick
 
 
 def _crossing(y_prev, y, v_prev, v):
@@ -200,7 +201,7 @@ def initial_phase() -> HopPhase:
                     airborne=jnp.array(False), t_liftoff=nan, x_liftoff=nan, t_land=nan,
                     x_land=nan, tep_min=jnp.full((), jnp.inf), eta_actual=jnp.full(4, jnp.nan),
                     contact_lost_launch_s=z, launch_q2=nan, y_prev=z, x_prev=z,
-                    vy_switch=nan)
+                    vy_switch=nan, land_state=jnp.full(8, jnp.nan))
 
 
 def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchReference,
@@ -248,7 +249,12 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
                        t_liftoff=jnp.where(lift, t_cross, c.t_liftoff),
                        x_liftoff=jnp.where(lift, x_cross, c.x_liftoff))
         land = (c.phase == PHASE_FLIGHT) & c.airborne & in_contact
+        land_now = jnp.concatenate([
+            hop.com_offset(body, x.q)[:2],
+            jnp.stack([hop.com_offset_rate(body, x.q, x.dq)[0],
+                       hop.momentum_about_foot(body, x.q, x.dq)]), x.q[2:], x.dq[2:]])
         c = c._replace(t_land=jnp.where(land, t_cross, c.t_land),
+                       land_state=jnp.where(land, land_now, c.land_state),
                        x_land=jnp.where(land, x_cross, c.x_land),
                        y_prev=y, x_prev=x.q[0])
         phase = jnp.where(start_flight, PHASE_FLIGHT, jnp.where(land, PHASE_BALANCE, c.phase))

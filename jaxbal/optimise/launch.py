@@ -2,22 +2,25 @@
 
 The thesis found its launch state ``eta^d = (q1, q2, dq1, dq2)`` by trial and error. Here the
 hop is a differentiable function of ``eta^d`` (:func:`jaxbal.hopsim.simulate_hop`), so the
-search is:
+search is a batched Gauss–Newton iteration (:func:`search_launch`) on two residuals of the
+launch state:
 
-1. **screen**: simulate a vmapped batch of ``starts`` launch states drawn in a box (the
-   thesis's range, or twice it) and keep the ones whose hop rebalances;
-2. **refine**: from the rebalancing start whose hop length is closest to the target, solve
-   ``hop(eta) = L*`` by a Gauss–Newton step ``-r J / |J|^2`` (the Jacobian from ``jax.jacfwd``:
-   four tangents for four parameters, forward mode being the cheap direction here), then
-   secant steps along that line; a step whose hop does not rebalance is halved (the failure to
-   rebalance acts as a barrier). The torque limit is enforced by saturation inside the
-   simulation and the loss of contact in the crouch is reported (``contact_lost_in_launch_s``);
-   neither enters the step.
+* the hop-length error ``hop(eta) - L*``, and
+* the landing capture error ``xi(eta)`` (:func:`jaxbal.hopsim.landing_capture_error`), the
+  offset of the capture point from the foot at touch-down. Whether a hop rebalances is a yes/no
+  outcome with no useful gradient; ``xi`` is its smooth stand-in: over random launch states the
+  hops that rebalance are those with ``xi`` in about [-0.06, 0.04] m (docs/hopper.md).
 
-Why not Adam or L-BFGS from optax: the hop length is a scalar with kinks on a 1e-5 rad scale
-(stick/slip changes, saturation onsets; the gradient is exact between them, see the tests), the
-success criterion is a 1 mm root and rebalancing is a yes/no barrier. A Newton-type step on the
-residual reaches the root in a few hop-gradients; a fixed-rate first-order method needs many.
+Each iteration simulates every launch state of the batch once with four forward-mode tangents
+(``jax.jacfwd`` inside ``jax.vmap``: forward mode is the cheap direction for four parameters)
+and moves each by the minimum-norm Gauss–Newton step, inside a trust region, backing off when a
+step leaves the region where the hop is worth refining.
+
+Why not Adam or L-BFGS from optax: the success criterion is a 1 mm root of the hop length and a
+band of ``xi``; a Newton-type step on the residuals reaches them in a few hop-gradients, while a
+fixed-rate first-order method on a squared loss needs many, and the hop length has kinks on a
+1e-5 rad scale (stick/slip changes, saturation onsets; the gradient is exact between them, see
+the tests) that disturb curvature estimates.
 
 Every simulated hop (forward, or forward with tangents) is counted in the result.
 """
@@ -65,7 +68,12 @@ def sample_box(rng: np.random.Generator, n: int, scale: float = 2.0) -> np.ndarr
 
 def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balance: float = 5.0,
                 launch_duration: float = 1.6, h: float = 1e-4, t_after: float = 2.0):
-    """Jitted ``summary(eta)`` (batched over a leading axis) and ``(summary, d hop/d eta)``."""
+    """Jitted, batched ``summary(etas)`` and ``(summary, d r / d eta)`` over a leading axis.
+
+    ``r = (hop length, landing capture error xi)`` (:func:`jaxbal.hopsim.landing_capture_error`);
+    its 2 x 4 Jacobian per launch state comes from ``jax.jacfwd`` (four tangents ride along one
+    hop: forward mode is the cheap direction for four parameters).
+    """
 
     def one(eta):
         s = default_settings(eta_d=eta, hop_length=hop_length, pole_balance=pole_balance)
@@ -78,12 +86,12 @@ def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balan
     def with_jac(eta):
         def f(e):
             s = one(e)
-            return s["hop_length_m"], s
+            return jnp.stack([s["hop_length_m"], s["landing_capture_error_m"]]), s
 
         jac, summ = jax.jacfwd(f, has_aux=True)(eta)
         return summ, jac
 
-    return batch, jax.jit(with_jac)
+    return batch, jax.jit(jax.vmap(with_jac))
 
 
 def _ok(summary, i, target, tol):
@@ -118,63 +126,59 @@ def random_search(batch_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                               f"no hop within {tol * 1e3:g} mm in {used} trials", s)
 
 
-def _refine(jac_fn, target, tol, eta, max_newton, count, hist):
-    """Gauss–Newton, then secant steps along the last step, on the hop-length residual.
+def _sane(summary, i, target) -> bool:
+    """A hop worth refining: it landed, with finite numbers, within 10 cm of the target."""
+    r = float(summary["hop_length_m"][i]) - target
+    xi = float(summary["landing_capture_error_m"][i])
+    return (bool(summary["landed"][i]) and bool(summary["hop_possible"][i])
+            and math.isfinite(r) and math.isfinite(xi) and abs(r) < 0.1 and abs(xi) < 0.3)
 
-    Each iterate costs one hop with tangents (value, rebalance flag and Jacobian together). The
-    first step is ``-r J / |J|^2``; later steps use the secant slope between the last two
-    iterates along that line (the hop is piecewise smooth, so the local derivative can
-    mislead over a step of millimetres; the secant sees the coarse slope). A step whose hop
-    does not rebalance is halved, up to four times. Returns ``(eta, summary)`` of the
-    rebalancing iterate closest to the target, or ``None``.
+
+def gauss_newton_step(r, jac, scale, max_step: float = 0.5, damping: float = 1e-6):
+    """Minimum-norm Gauss–Newton step for ``r(eta) = 0`` (2 equations, 4 unknowns).
+
+    In the variables ``eta / scale`` (``scale``: the box half-widths, so that the four
+    components are comparable), ``d = -J^T (J J^T + damping I)^-1 r``, cut to a length of at
+    most ``max_step`` (a trust region: a step of half the box is far outside where the
+    linearisation holds).
     """
-    s, jac = jac_fn(jnp.asarray(eta))
-    n = count(1)
-    s = jax.tree_util.tree_map(np.asarray, s)
-    r = float(s["hop_length_m"]) - target
-    hist.append({"hops": n, "stage": "newton", "error_m": r, "rebalanced": bool(s["rebalanced"])})
-    if not bool(s["rebalanced"]):
-        return None
-    best = (np.asarray(eta), s)
-    prev = None
-    jac = np.asarray(jac)
-    for _ in range(max_newton):
-        if abs(r) <= tol:
-            break
-        gn = -r * jac / max(float(jac @ jac), 1e-12)
-        d = gn
-        if prev is not None and r != prev[1]:
-            sec = -r * (eta - prev[0]) / (r - prev[1])
-            if np.linalg.norm(sec) <= 4.0 * np.linalg.norm(gn):
-                d = sec
-        for _ in range(4):
-            cand = eta + d
-            sc, jc = jac_fn(jnp.asarray(cand))
-            n = count(1)
-            sc = jax.tree_util.tree_map(np.asarray, sc)
-            rc = float(sc["hop_length_m"]) - target
-            hist.append({"hops": n, "stage": "step", "error_m": rc,
-                         "rebalanced": bool(sc["rebalanced"])})
-            if bool(sc["rebalanced"]):
-                break
-            d = 0.5 * d
-        else:
-            break
-        prev = (eta, r)
-        eta, s, r, jac = cand, sc, rc, np.asarray(jc)
-        if abs(r) < abs(float(best[1]["hop_length_m"]) - target):
-            best = (np.asarray(eta), s)
-    return best
+    Js = jac * scale
+    d = -Js.T @ np.linalg.solve(Js @ Js.T + damping * np.eye(len(r)), r)
+    n = np.linalg.norm(d)
+    if n > max_step:
+        d = d * (max_step / n)
+    return d * scale
 
 
 def search_launch(batch_fn, jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
-                  starts: int = 16, max_rounds: int = 8, max_newton: int = 8,
-                  scale: float = 2.0, x0=None, progress: bool = True) -> LaunchSearchResult:
-    """Screen ``starts`` launch states, then Gauss–Newton on the hop length (see module doc).
+                  starts: int = 1, max_rounds: int = 40, max_newton: int = 8,
+                  scale: float = 2.0, x0=None, max_step: float = 0.25,
+                  progress: bool = True) -> LaunchSearchResult:
+    """Launch state whose hop lands within ``tol`` of ``target`` and rebalances.
 
-    Returns the best result found; ``success`` says whether it met ``tol`` and rebalances.
+    A batch of ``starts`` launch states (``x0`` first, the rest drawn in the box ``scale``
+    times the thesis's range) is refined together: every iteration simulates all of them once
+    with tangents (one vmapped call of ``jac_fn``) and moves each by a Gauss–Newton step
+    (:func:`gauss_newton_step`) on the two residuals ``(hop length - target, xi)``, where
+    ``xi`` is the capture point's offset from the foot at touch-down
+    (:func:`jaxbal.hopsim.landing_capture_error`): driving ``xi`` to zero is what makes the
+    landing recoverable, so the failure to rebalance enters the search as a smooth residual
+    rather than a yes/no flag. Steps are limited to ``max_step`` (in box half-widths); a step
+    whose hop is not worth refining (the launch failed, the robot tumbled; see :func:`_sane`)
+    is retried from the last good state at half the length, a start that is not worth
+    refining is replaced by a fresh draw, and so is a state that has not succeeded after
+    ``max_newton`` steps. The search stops at the first
+    success or after ``max_rounds`` iterations and returns the best hop found (rebalancing
+    hops first, then the smallest hop-length error).
+
+    The torque limit is enforced by saturation inside the simulation and the loss of contact
+    in the crouch is reported (``contact_lost_in_launch_s``); neither enters the step.
+    Every simulated hop counts in ``hops_simulated`` (a hop with tangents counts as one hop;
+    its wall-time cost, about 2.4 forward hops, shows in ``wall_time_s``).
     """
     rng = np.random.default_rng(seed)
+    lo, hi = THESIS_BOX
+    half = 0.5 * np.abs(hi - lo) * scale
     t0 = time.perf_counter()
     used, hist = 0, []
     bar = None
@@ -182,49 +186,74 @@ def search_launch(batch_fn, jac_fn, target: float, *, tol: float = 1e-3, seed: i
         from tqdm import tqdm
 
         bar = tqdm(total=None, desc="optimise-launch", unit="hop")
-
-    def count(n):
-        nonlocal used
-        used += n
-        if bar is not None:
-            bar.update(n)
-        return used
-
+    etas = sample_box(rng, starts, scale)
+    if x0 is not None:
+        etas[0] = np.asarray(x0, float)
+    age = np.zeros(starts, int)
+    radius = np.full(starts, max_step)
+    anchor: list = [None] * starts  # (eta, r, jac) of the last hop worth refining
     best = None
-    for rnd in range(max_rounds):
-        etas = sample_box(rng, starts, scale)
-        if rnd == 0 and x0 is not None:
-            etas[0] = np.asarray(x0, float)
-        summ = jax.tree_util.tree_map(np.asarray, batch_fn(jnp.asarray(etas)))
-        count(starts)
-        err = summ["hop_length_m"] - target
+
+    def key(summ_i):
+        return (not bool(summ_i["rebalanced"]), abs(float(summ_i["hop_length_m"]) - target))
+
+    for _ in range(max_rounds):
+        summ, jac = jac_fn(jnp.asarray(etas))
+        summ = jax.tree_util.tree_map(np.asarray, summ)
+        jac = np.asarray(jac)
+        used += starts
+        if bar is not None:
+            bar.update(starts)
+        done = None
         for i in range(starts):
-            hist.append({"hops": used, "stage": "screen", "error_m": float(err[i]),
-                         "rebalanced": bool(summ["rebalanced"][i])})
-        ok = np.nonzero(summ["rebalanced"])[0]
-        if ok.size == 0:
-            continue
-        i = ok[np.argmin(np.abs(err[ok]))]
-        cand = (etas[i], {k: v[i] for k, v in summ.items()})
-        if abs(float(err[i])) > tol:
-            cand = _refine(jac_fn, target, tol, etas[i], max_newton, count, hist) or cand
-        if best is None or (abs(float(cand[1]["hop_length_m"]) - target)
-                            < abs(float(best[1]["hop_length_m"]) - target)):
-            best = cand
-        if abs(float(best[1]["hop_length_m"]) - target) <= tol:
+            si = {k: v[i] for k, v in summ.items()}
+            err = float(si["hop_length_m"]) - target
+            hist.append({"hops": used, "stage": "newton" if age[i] else "start", "error_m": err,
+                         "capture_error_m": float(si["landing_capture_error_m"]),
+                         "rebalanced": bool(si["rebalanced"])})
+            if np.isfinite(err) and (best is None or key(si) < key(best[1])):
+                best = (etas[i].copy(), si)
+            if _ok(summ, i, target, tol) and done is None:
+                done = i
+        if done is not None:
             break
+        for i in range(starts):
+            sane = _sane(summ, i, target) and np.all(np.isfinite(jac[i]))
+            if sane:
+                r = np.array([float(summ["hop_length_m"][i]) - target,
+                              float(summ["landing_capture_error_m"][i])])
+                anchor[i] = (etas[i].copy(), r, jac[i])
+            elif anchor[i] is not None and radius[i] > max_step / 16:
+                radius[i] *= 0.5  # the step left the region worth refining: back off
+            else:
+                anchor[i], age[i], radius[i] = None, 0, max_step
+                etas[i] = sample_box(rng, 1, scale)[0]
+                continue
+            if age[i] >= max_newton:
+                anchor[i], age[i], radius[i] = None, 0, max_step
+                etas[i] = sample_box(rng, 1, scale)[0]
+                continue
+            e0, r0, j0 = anchor[i]
+            etas[i] = e0 + gauss_newton_step(r0, j0, half, max_step=radius[i])
+            age[i] += 1
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - t0
     if best is None:
         return LaunchSearchResult(False, None, math.nan, math.inf, False, used, wall, hist,
-                                  f"no rebalancing hop among {used} simulated launch states "
-                                  "(none of them hopped and recovered its balance)", {})
+                                  f"no launch state among {used} simulated hops gave a hop "
+                                  "(every launch failed or the robot fell before landing)", {})
     eta, s = best
     hl = float(s["hop_length_m"])
     success = abs(hl - target) <= tol and bool(s["rebalanced"])
-    msg = "success" if success else (f"best hop {hl:.4f} m misses {target} m by more than "
-                                     f"{tol * 1e3:g} mm after {used} hops")
+    if success:
+        msg = "success"
+    elif bool(s["rebalanced"]):
+        msg = (f"best rebalancing hop {hl:.4f} m misses {target} m by more than "
+               f"{tol * 1e3:g} mm after {used} hops")
+    else:
+        msg = (f"no rebalancing hop within {tol * 1e3:g} mm of {target} m after {used} hops; "
+               f"the closest hop ({hl:.4f} m) falls after landing")
     return LaunchSearchResult(success, np.asarray(eta), hl, hl - target, bool(s["rebalanced"]),
                               used, wall, hist, msg, s)
 

@@ -1,0 +1,79 @@
+"""The launch search's pieces: the Gauss–Newton step, the search loop, the capture residual."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxbal.hopsim import landing_capture_error
+from jaxbal.optimise.launch import THESIS_BOX, gauss_newton_step, search_launch
+from jaxbal.robots import balancer2d as b2d
+from jaxbal.robots import hopper2d as hop
+
+P, _ = hop.load_params()
+
+
+def test_gauss_newton_step_is_the_minimum_norm_solution():
+    rng = np.random.default_rng(0)
+    J = rng.normal(size=(2, 4))
+    r = np.array([0.01, -0.02])
+    scale = np.array([0.07, 0.1, 0.3, 0.6])
+    d = gauss_newton_step(r, J, scale, max_step=10.0, damping=0.0)
+    # solves the linearised equations exactly ...
+    np.testing.assert_allclose(J @ d, -r, atol=1e-14)
+    # ... and, in the scaled variables, has no component in the null space of J
+    Js = J * scale
+    null = np.linalg.svd(Js)[2][2:]
+    np.testing.assert_allclose(null @ (d / scale), 0.0, atol=1e-13)
+    # the trust region cuts the scaled length
+    d_cut = gauss_newton_step(r, J, scale, max_step=1e-3, damping=0.0)
+    assert np.linalg.norm(d_cut / scale) == pytest.approx(1e-3, rel=1e-12)
+    np.testing.assert_allclose(d_cut / np.linalg.norm(d_cut), d / np.linalg.norm(d), atol=1e-12)
+
+
+def _fake_hops(target):
+    """A linear stand-in for the hop: hop length and capture error affine in eta."""
+    c = 0.5 * (THESIS_BOX[0] + THESIS_BOX[1])
+    A = np.array([[0.3, -0.2, 0.05, 0.02], [0.8, 0.4, -0.1, 0.03]])
+    calls = []
+
+    def jac_fn(etas):
+        etas = np.asarray(etas)
+        calls.append(len(etas))
+        r = (etas - c) @ A.T + np.array([target + 0.01, 0.05])
+        n = len(etas)
+        summ = {"hop_length_m": r[:, 0], "landing_capture_error_m": r[:, 1],
+                "rebalanced": np.abs(r[:, 1]) < 0.01, "landed": np.ones(n, bool),
+                "hop_possible": np.ones(n, bool)}
+        return summ, np.broadcast_to(A, (n, 2, 4))
+
+    return jac_fn, calls
+
+
+def test_search_solves_a_linear_problem_in_two_hops_and_counts_them():
+    jac_fn, calls = _fake_hops(0.5)
+    res = search_launch(None, jac_fn, 0.5, tol=1e-4, seed=0, starts=1, progress=False,
+                        max_step=10.0)
+    assert res.success and res.hops_simulated == 2 == sum(calls)
+    assert abs(res.hop_length_m - 0.5) < 1e-4
+
+
+def test_search_that_cannot_succeed_reports_the_best_hop():
+    jac_fn, _ = _fake_hops(0.5)
+    res = search_launch(None, jac_fn, 3.0, tol=1e-3, seed=0, starts=2, max_rounds=3,
+                        progress=False)
+    # 3 m is 2.5 m from anything this stand-in hops near: every state is "not worth refining"
+    assert not res.success and res.hops_simulated == 6
+    assert "no rebalancing hop within 1 mm of 3.0 m" in res.message and res.eta is not None
+
+
+def test_capture_error_is_the_pendulum_capture_point():
+    # a point-mass pendulum of height Y over the foot moving at v: L = -c Y v, xi = X + v/omega
+    c = b2d.coefficients(P.body).c
+    X, Y, v = -0.12, 0.7, 0.9
+    L = -c * Y * v
+    xi = landing_capture_error(P, jnp.array([X, Y, 0.0, L, 0, 0, 0, 0]))
+    assert float(xi) == pytest.approx(X + v / np.sqrt(P.body.g / Y), rel=1e-12)
+    # and it is differentiable in the landing state
+    g = jax.grad(lambda s: landing_capture_error(P, s))(jnp.array([X, Y, 0.0, L, 0, 0, 0, 0]))
+    assert float(g[0]) == pytest.approx(1.0) and np.all(np.isfinite(np.asarray(g)))

@@ -77,3 +77,24 @@ def test_capture_error_is_the_pendulum_capture_point():
     # and it is differentiable in the landing state
     g = jax.grad(lambda s: landing_capture_error(P, s))(jnp.array([X, Y, 0.0, L, 0, 0, 0, 0]))
     assert float(g[0]) == pytest.approx(1.0) and np.all(np.isfinite(np.asarray(g)))
+
+
+def test_hop_from_the_exact_launch_state_starts_in_flight_with_the_pinned_velocity():
+    from jaxbal.control import hopping as hc
+    from jaxbal.hopsim import THESIS_ETA, default_settings, hop_summary, simulate_hop
+
+    eta = jnp.asarray(THESIS_ETA)
+    run = jax.jit(lambda e: simulate_hop(P, default_settings(eta_d=e), save_every=50,
+                                         checkpoint=False, launch_duration=1.6,
+                                         from_launch_state=True))(eta)
+    s = jax.tree_util.tree_map(np.asarray, hop_summary(P, run))
+    c = run.traj.c_final
+    # the flight law takes over at the first tick, from the launch state itself: the CoM's
+    # vertical velocity recorded there is the pinned robot's at eta (a reference value)
+    assert float(c.t_switch) == 0.0 and int(c.phase) == hc.PHASE_BALANCE
+    z = jnp.zeros(2)
+    v_pinned = hop.com_velocity(P.body, jnp.concatenate([z, eta[:2]]), jnp.concatenate([z, eta[2:]]))
+    assert float(s["com_vy_at_liftoff_m_s"]) == pytest.approx(float(v_pinned[1]), rel=1e-12)
+    # an exact launch lifts off within a few controller periods (no launch tracking at all)
+    assert 0.0 <= float(s["takeoff_time_s"]) < 0.01
+    assert np.isfinite(float(s["landing_capture_error_m"]))

@@ -243,7 +243,7 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
                        + jnp.where(launching & ~start_flight & ~in_contact, period, 0.0))
         flying = (c.phase == PHASE_FLIGHT) | start_flight
         x_cross, a_cross = _crossing(c.y_prev, y, c.x_prev, x.q[0])
-        t_cross = t - period + a_cross * period
+        t_cross = jnp.maximum(t - period + a_cross * period, 0.0)  # no event before t = 0
         lift = flying & ~c.airborne & ~in_contact
         c = c._replace(airborne=c.airborne | lift,
                        t_liftoff=jnp.where(lift, t_cross, c.t_liftoff),

@@ -123,7 +123,7 @@ def main(argv=None) -> int:
     compile_s = time.perf_counter() - t0
     rows = []
     for seed in range(args.seeds):
-        g = search_launch(batch_fn, jac_fn, args.target, tol=args.tol, seed=seed,
+        g = search_launch(jac_fn, args.target, tol=args.tol, seed=seed,
                           starts=args.starts, progress=False)
         r = random_search(batch_fn, args.target, tol=args.tol, seed=1000 + seed, batch=args.batch)
         rows.append({"seed": seed, "gradient": to_json(g), "trial_and_error": to_json(r)})

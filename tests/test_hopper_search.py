@@ -52,7 +52,7 @@ def _fake_hops(target):
 
 def test_search_solves_a_linear_problem_in_two_hops_and_counts_them():
     jac_fn, calls = _fake_hops(0.5)
-    res = search_launch(None, jac_fn, 0.5, tol=1e-4, seed=0, starts=1, progress=False,
+    res = search_launch(jac_fn, 0.5, tol=1e-4, seed=0, starts=1, progress=False,
                         max_step=10.0)
     assert res.success and res.hops_simulated == 2 == sum(calls)
     assert abs(res.hop_length_m - 0.5) < 1e-4
@@ -60,7 +60,7 @@ def test_search_solves_a_linear_problem_in_two_hops_and_counts_them():
 
 def test_search_that_cannot_succeed_reports_the_best_hop():
     jac_fn, _ = _fake_hops(0.5)
-    res = search_launch(None, jac_fn, 3.0, tol=1e-3, seed=0, starts=2, max_rounds=3,
+    res = search_launch(jac_fn, 3.0, tol=1e-3, seed=0, starts=2, max_rounds=3,
                         progress=False)
     # 3 m is 2.5 m from anything this stand-in hops near: every state is "not worth refining"
     assert not res.success and res.hops_simulated == 6

@@ -23,8 +23,8 @@ def _optimise_launch(args) -> int:
     if args.tol <= 0:
         raise ValueError(f"--tol must be positive, got {args.tol}")
     params, _ = hop.load_params(args.config)
-    batch_fn, jac_fn = make_hop_fn(params, hop_length=args.hop_length)
-    res = search_launch(batch_fn, jac_fn, args.hop_length, tol=args.tol, seed=args.seed,
+    _, jac_fn = make_hop_fn(params, hop_length=args.hop_length)
+    res = search_launch(jac_fn, args.hop_length, tol=args.tol, seed=args.seed,
                         starts=args.starts, max_rounds=args.rounds, scale=args.box_scale,
                         progress=True)
     out = Path(args.out)

@@ -150,7 +150,7 @@ def gauss_newton_step(r, jac, scale, max_step: float = 0.5, damping: float = 1e-
     return d * scale
 
 
-def search_launch(batch_fn, jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
+def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                   starts: int = 1, max_rounds: int = 40, max_newton: int = 8,
                   scale: float = 2.0, x0=None, max_step: float = 0.25,
                   progress: bool = True) -> LaunchSearchResult:

@@ -50,9 +50,9 @@ def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=1e-4, 
 
     ``from_launch_state`` skips the launch: the robot starts exactly at ``eta_d`` with the foot
     on the ground surface (foot at rest, joints at the rates of eta_d) and the flight law takes
-    over at t = 0. This is the
-    hop an ideal launch would give, which separates what the launch state implies from how well
-    the launch tracking reaches it.
+    over at t = 0. This is the hop an ideal launch would give, which separates what the launch
+    state implies from how well the launch tracking reaches it. (The launch reference is still
+    built, and unused, so that both variants share one code path.)
     """
     n_sub = int(round(period / h))
     ref = hc.launch_reference(params.body, settings.eta_d, pole=settings.pole_reference,

@@ -5,7 +5,7 @@ and the trial-and-error baseline (random sampling of eta^d in a box twice the si
 thesis's range) race to a launch state whose hop lands within 1 mm of the target and rebalances.
 Reported: simulated hops and wall time to success for each, their medians over the seeds, and the
 ratio. Every simulated hop counts, forward or with tangents (a Gauss–Newton hop-gradient costs
-about three forward hops of wall time; the wall times show that).
+about four forward hops of wall time at 10 kHz; the wall times show that).
 
 Usage: ``python benchmarks/launch_search.py --json out/bench_launch.json [--seeds 5]``
 
@@ -38,7 +38,8 @@ def hop_map(params, args) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    base = np.array([2.01982666, -1.37194513, -4.56370544, 7.64782457])  # found for 0.5 m
+    # a 0.5 m launch state of the race (seed 6), inside the thesis's range
+    base = np.array([2.03815812, -1.48052592, -4.46117875, 7.36506641])
     n = args.map
     q1 = np.linspace(1.95, 2.10, n)
     dq2 = np.linspace(6.9, 8.1, n)

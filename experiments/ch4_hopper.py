@@ -50,7 +50,7 @@ def fig4_2(out):
     run = jax.jit(lambda x0: sampled_rollout(lambda t, x, u, a: hop.dynamics(P, x, u), ctrl, x0,
                                              (), period=sim["period"], n_substeps=n_sub,
                                              n_periods=int(round(T_FINAL / sim["period"])),
-                                             save_every=5))(x0)
+                                             save_every=int(round(5e-3 / sim["period"]))))(x0)
     if bool(run.diverged):
         raise RuntimeError("fig4.2 simulation diverged")
     t = np.asarray(run.ts)
@@ -91,7 +91,7 @@ def fig4_2(out):
         a.grid(alpha=0.3)
     notes = (f"rho = pi/2, omega = pi, A = rho omega/(c g) = {A:.4f} m; gains of (3.8) with poles "
              f"s(s + {POLE:g})^3 at the current knee angle; torque limit {P.tau_max:g} N m; "
-             "controller at 1 kHz, plant RK4 substeps of "
+             f"controller at {1e-3 / sim['period']:g} kHz, plant RK4 substeps of "
              f"{sim['h']:g} s. The robot follows the nearest feasible motion, with a phase lag "
              "(the thesis notes relatively large tracking errors for this test).")
     write_result(out, "fig4.2", "Trajectory-tracking controller following a sine wave", fig=fig,

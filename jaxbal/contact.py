@@ -59,6 +59,8 @@ __all__ = [
     "LAWS",
     "safe_pow",
     "safe_norm",
+    "soft_root",
+    "onset_weight",
     "normal_force_general",
     "normal_force_new",
     "normal_force_hunt_crossley",
@@ -107,6 +109,24 @@ def safe_pow(z, p):
     return jnp.where(pos, zs**p, jnp.zeros_like(zs))
 
 
+def soft_root(z, eps=0.0):
+    """``z^(1/2)`` of the contact laws, optionally regularised at touch-down.
+
+    ``eps = 0``: :func:`safe_pow` ``(z, 1/2)``. ``eps > 0``: ``z / sqrt(z + eps)`` for ``z > 0``
+    (0 otherwise), which equals ``sqrt(z) (1 - eps / (2 z) + ...)`` in the bulk of a contact but
+    has the finite slope ``1 / sqrt(eps)`` at ``z = 0`` instead of the infinite one of
+    ``sqrt(z)``: a fixed-step integrator then no longer leaves a square-root cusp in the result
+    each time an impact moves past a stage of the step (the cusps make the result's exact
+    derivative miss its slope; docs/hopper.md).
+    """
+    z, eps = jnp.asarray(z), jnp.asarray(eps)
+    pos = z > 0
+    zs = jnp.where(pos, z, jnp.ones_like(z))
+    soft = eps > 0
+    r = jnp.where(soft, zs / jnp.sqrt(zs + jnp.where(soft, eps, 0.0)), jnp.sqrt(zs))
+    return jnp.where(pos, r, jnp.zeros_like(zs))
+
+
 def safe_norm(x, axis=-1):
     """Euclidean norm over ``axis`` whose gradient is finite (zero) at ``x = 0``."""
     x = jnp.asarray(x)
@@ -139,12 +159,13 @@ def normal_force_general(z, zdot, kappa, lam, n: float, p: float, q: int = 1, cl
     return _clamp(f, clamp)
 
 
-def normal_force_new(z, zdot, kn, dn, clamp: bool = True):
+def normal_force_new(z, zdot, kn, dn, clamp: bool = True, root_eps=0.0):
     """The new law (2.16) with the implementation rule (2.22).
 
-    ``F_n = max(0, sqrt(z) (K_n z + D_n zdot))`` for ``z > 0`` and ``0`` for ``z <= 0``.
+    ``F_n = max(0, sqrt(z) (K_n z + D_n zdot))`` for ``z > 0`` and ``0`` for ``z <= 0``;
+    with ``root_eps > 0`` the factor ``sqrt(z)`` is :func:`soft_root` ``(z, root_eps)``.
     """
-    return _clamp(safe_pow(z, 0.5) * (kn * jnp.maximum(z, 0.0) + dn * zdot), clamp)
+    return _clamp(soft_root(z, root_eps) * (kn * jnp.maximum(z, 0.0) + dn * zdot), clamp)
 
 
 def normal_force_hunt_crossley(z, zdot, k, lam, clamp: bool = True):
@@ -198,6 +219,10 @@ class ContactParams(NamedTuple):
         kt: tangential stiffness K_t (N/m^{3/2}), 1.5 K_n by (2.27).
         dt: tangential damping D_t (N s/m^{3/2}), D_n by (2.28); must be > 0.
         mu: coefficient of friction.
+        onset: penetration (m) over which the ground's deformation rate blends in at touch-down
+            (see :func:`friction_2d`); 0 (the default) is the law (2.30) exactly.
+        root_eps: regularisation length (m) of the factor ``z^(1/2)`` of (2.16) and (2.26)
+            (:func:`soft_root`); 0 (the default) is the exact square root.
     """
 
     kn: float
@@ -205,6 +230,8 @@ class ContactParams(NamedTuple):
     kt: float
     dt: float
     mu: float
+    onset: float = 0.0
+    root_eps: float = 0.0
 
 
 def contact_params(kn, dn, mu, kt=None, dt=None) -> ContactParams:
@@ -217,8 +244,16 @@ def contact_params(kn, dn, mu, kt=None, dt=None) -> ContactParams:
                          dt=dn if dt is None else dt, mu=mu)
 
 
-def _friction(z, v, u, f_n, kt, dt, mu, vector: bool):
-    sz = safe_pow(z, 0.5)
+def onset_weight(z, onset):
+    """C^1 ramp ``w = 3r^2 - 2r^3``, ``r = clip(z / onset, 0, 1)``; ``w = 1`` for ``onset = 0``."""
+    z, onset = jnp.asarray(z), jnp.asarray(onset)
+    on = onset > 0
+    r = jnp.clip(z / jnp.where(on, onset, 1.0), 0.0, 1.0)
+    return jnp.where(on, r * r * (3.0 - 2.0 * r), 1.0)
+
+
+def _friction(z, v, u, f_n, kt, dt, mu, vector: bool, onset=0.0, root_eps=0.0):
+    sz = soft_root(z, root_eps)
     ex = (lambda a: jnp.asarray(a)[..., None]) if vector else (lambda a: a)
     f_stick = -ex(sz) * (ex(kt) * u + ex(dt) * v)  # (2.26)
     mag = safe_norm(f_stick) if vector else jnp.abs(f_stick)
@@ -229,11 +264,14 @@ def _friction(z, v, u, f_n, kt, dt, mu, vector: bool):
     ratio = jnp.where(slipping, limit / mag_s, jnp.ones_like(mag))  # (2.29)
     s = jnp.where(in_contact, ratio, jnp.zeros_like(ratio))  # (2.30) and loss of contact
     f_t = ex(s) * f_stick
-    du = ex(s) * v - (1.0 - ex(s)) * ex(kt / dt) * u
+    # the deformation rate switches from recovery to (2.30) over the first ``onset`` of
+    # penetration (f_t itself is continuous at z = 0 already: both f_stick and mu f_n ~ sqrt(z))
+    sw = s * onset_weight(z, onset)
+    du = ex(sw) * v - (1.0 - ex(sw)) * ex(kt / dt) * u
     return f_t, du
 
 
-def friction_2d(z, v_t, u, f_n, kt, dt, mu):
+def friction_2d(z, v_t, u, f_n, kt, dt, mu, onset=0.0, root_eps=0.0):
     """Tangential force on the body and ``du/dt`` for a 3D contact (tangent-plane 2-vectors).
 
     Args:
@@ -243,17 +281,31 @@ def friction_2d(z, v_t, u, f_n, kt, dt, mu):
         f_n: normal force (N), e.g. from :func:`normal_force_new`.
         kt, dt: K_t and D_t (2.26)–(2.28); ``dt > 0``.
         mu: coefficient of friction.
+        onset: penetration (m) over which ``du/dt`` blends from ground recovery to (2.30) at
+            touch-down (0: a switch, the thesis's law).
+        root_eps: regularisation of the ``sqrt(z)`` of (2.26) (:func:`soft_root`; 0: exact).
 
     Returns:
         ``(f_t, du_dt)``: the friction force on the body (2.30), and the rate of ``u``
         (``V`` in stick, the on-cone rate in slip, ground recovery out of contact).
+
+    Why ``onset``: at touch-down ``f_stick`` and ``mu f_n`` both grow like ``sqrt(z)``, so
+    the slip ratio (2.29) and with it ``du/dt`` jump from the recovery rate to ``s V`` with
+    ``s`` of order ``mu zdot / |V|``. A fixed-step integrator turns that jump into a tiny
+    step in the result each time an impact moves past a stage of the step, so the result is
+    a fine staircase in the initial state: its exact derivative (the one autodiff computes)
+    sees the flat treads, not the slope. Blending the rate in over a penetration the step
+    resolves (``onset >~ zdot h``) makes the right-hand side continuous and the derivative
+    agree with finite differences (``tests/test_hopper_hop.py``); ``f_t`` is unchanged.
     """
-    return _friction(z, jnp.asarray(v_t), jnp.asarray(u), f_n, kt, dt, mu, True)
+    return _friction(z, jnp.asarray(v_t), jnp.asarray(u), f_n, kt, dt, mu, True, onset,
+                     root_eps)
 
 
-def friction_1d(z, v_t, u, f_n, kt, dt, mu):
+def friction_1d(z, v_t, u, f_n, kt, dt, mu, onset=0.0, root_eps=0.0):
     """Planar (1D) version of :func:`friction_2d`: scalars ``v_t`` and ``u``, as in (4.8)."""
-    return _friction(z, jnp.asarray(v_t), jnp.asarray(u), f_n, kt, dt, mu, False)
+    return _friction(z, jnp.asarray(v_t), jnp.asarray(u), f_n, kt, dt, mu, False, onset,
+                     root_eps)
 
 
 def ground_contact_3d(p: ContactParams, z, zdot, v_t, u):
@@ -262,8 +314,8 @@ def ground_contact_3d(p: ContactParams, z, zdot, v_t, u):
     Returns:
         ``(f_n, f_t, du_dt)`` with ``f_n`` a scalar, ``f_t`` and ``du_dt`` tangent 2-vectors.
     """
-    f_n = normal_force_new(z, zdot, p.kn, p.dn)
-    f_t, du = friction_2d(z, v_t, u, f_n, p.kt, p.dt, p.mu)
+    f_n = normal_force_new(z, zdot, p.kn, p.dn, root_eps=p.root_eps)
+    f_t, du = friction_2d(z, v_t, u, f_n, p.kt, p.dt, p.mu, p.onset, p.root_eps)
     return f_n, f_t, du
 
 
@@ -272,8 +324,8 @@ def ground_contact_planar(p: ContactParams, z, zdot, v_t, u):
 
     ``z`` is the penetration (``-y`` of the hopper's foot in (4.7)), ``zdot`` its rate.
     """
-    f_n = normal_force_new(z, zdot, p.kn, p.dn)
-    f_t, du = friction_1d(z, v_t, u, f_n, p.kt, p.dt, p.mu)
+    f_n = normal_force_new(z, zdot, p.kn, p.dn, root_eps=p.root_eps)
+    f_t, du = friction_1d(z, v_t, u, f_n, p.kt, p.dt, p.mu, p.onset, p.root_eps)
     return f_n, f_t, du
 
 

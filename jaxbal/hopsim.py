@@ -39,7 +39,7 @@ def default_settings(eta_d=THESIS_ETA, hop_length=0.5, pole_track=7.0, pole_bala
                           pole_reference=jnp.asarray(pole_reference, f))
 
 
-def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=1e-4, period=1e-3,
+def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=1e-4, period=1e-4,
                  t_after=2.0, t_balance=3.0, save_every=1, checkpoint=True,
                  max_launch=3.0, feedforward=True, save_controller=False,
                  launch_duration=None, from_launch_state=False) -> HopRun:
@@ -79,7 +79,8 @@ def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=1e-4, 
 def landing_capture_error(params: hop.HopperParams, land_state):
     """Offset of the capture point from the foot at touch-down, ``xi = X - L / (c sqrt(g Y))``.
 
-    ``land_state = (X, Y, dX, L, ...)`` is recorded by the hop controller at the touch-down tick:
+    ``land_state = (X, Y, dX, L, ...)`` is recorded by the hop controller at touch-down (interpolated
+    between the controller ticks around it):
     the CoM offset (X, Y) from the foot and the angular momentum L about the foot, which the
     impact leaves unchanged (the impulse acts at the foot). Treating the robot as a point-mass
     inverted pendulum of height Y (``L = -c Y v_x``, ``omega = sqrt(g / Y)``), ``xi = X +

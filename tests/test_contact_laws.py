@@ -130,6 +130,48 @@ def test_friction_continuous_across_stick_slip_boundary():
         np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-12)
 
 
+def test_soft_root_is_the_square_root_in_the_bulk_with_a_finite_slope_at_touch_down():
+    z = jnp.array([-1e-4, 0.0, 1e-6, 7e-4, 2e-3])
+    np.testing.assert_array_equal(C.soft_root(z), C.safe_pow(z, 0.5))
+    eps = 1e-5
+    r = np.asarray(C.soft_root(z, eps))
+    np.testing.assert_allclose(r, [0, 0, 1e-6 / math.sqrt(1e-6 + eps), 7e-4 / math.sqrt(7e-4 + eps),
+                                   2e-3 / math.sqrt(2e-3 + eps)], rtol=1e-14)
+    assert abs(r[3] / math.sqrt(7e-4) - 1) < 0.008  # within 0.8 % at the hopper's static z
+    slope = jax.grad(lambda x: C.soft_root(x, eps))
+    assert float(slope(1e-12)) == pytest.approx(1 / math.sqrt(eps), rel=1e-6)
+    assert float(slope(0.0)) == 0.0 and math.isfinite(float(slope(-1e-4)))
+
+
+def test_deformation_rate_jumps_at_touch_down_unless_blended_in():
+    """(2.30) switches du/dt from recovery to s V at z = 0+ (s ~ mu zdot / |V|, not 0); the
+    ``onset`` blend makes it continuous there and leaves the law unchanged beyond ``onset``."""
+    v, u, zd = jnp.array([0.5, 0.0]), jnp.array([1e-6, 0.0]), 0.2
+    recovery = -(KT / DT) * u
+    z_plus = 1e-12
+    _, du_jump = C.friction_2d(z_plus, v, u, C.normal_force_new(z_plus, zd, KN, DN), KT, DT, MU)
+    # the jump: f_stick and mu F_n both ~ sqrt(z), so s -> mu D_n zd / |K_t u + D_t V| > 0
+    s0 = MU * DN * zd / float(jnp.linalg.norm(KT * u + DT * v))
+    np.testing.assert_allclose(du_jump, recovery + s0 * (v + (KT / DT) * u), rtol=1e-5)
+    assert s0 > 0.05
+    onset = 1e-4
+    _, du_blend = C.friction_2d(z_plus, v, u, C.normal_force_new(z_plus, zd, KN, DN), KT, DT,
+                                MU, onset)
+    np.testing.assert_allclose(du_blend, recovery, atol=1e-9)
+    for z in (onset, 3e-4):
+        fn = C.normal_force_new(z, zd, KN, DN)
+        a = C.friction_2d(z, v, u, fn, KT, DT, MU)
+        b = C.friction_2d(z, v, u, fn, KT, DT, MU, onset)
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_allclose(x, y, rtol=1e-14)
+    # the friction force itself never depends on the blend
+    fn = C.normal_force_new(3e-5, zd, KN, DN)
+    np.testing.assert_array_equal(C.friction_2d(3e-5, v, u, fn, KT, DT, MU)[0],
+                                  C.friction_2d(3e-5, v, u, fn, KT, DT, MU, onset)[0])
+    w = np.asarray(C.onset_weight(jnp.linspace(-1e-4, 2e-4, 7), onset))
+    np.testing.assert_allclose(w, [0, 0, 0, 0.5, 1, 1, 1], atol=1e-12)
+
+
 def test_friction_gradients_finite_at_zero_state_and_zero_penetration():
     def total(z, v, u):
         fn = C.normal_force_new(z, 0.1, KN, DN)

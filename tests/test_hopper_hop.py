@@ -9,8 +9,9 @@ from jaxbal.hopsim import default_settings, hop_summary, simulate_hop
 from jaxbal.robots import hopper2d as hop
 
 P, SIM = hop.load_params()
-# a launch state found by `jaxbal optimise-launch --hop-length 0.5` (an input, not a tolerance)
-ETA = jnp.array([2.01982666, -1.37194513, -4.56370544, 7.64782457])
+# a launch state found by the 0.5 m launch search (benchmarks/launch_search.py, seed 6; an input,
+# not a tolerance)
+ETA = jnp.array([2.03815812, -1.48052592, -4.46117875, 7.36506641])
 
 
 def _summary(eta, h=1e-4):
@@ -45,16 +46,62 @@ def test_step_size_is_converged_for_the_hop(good):
 
 
 def test_hop_length_gradient_matches_central_differences():
+    """Exactness: inside one smooth piece (eps = 1e-7 rad) the forward-mode derivative is the
+    difference quotient to 2 %."""
     f = lambda e: _summary(e)["hop_length_m"]  # noqa: E731
     g = np.asarray(jax.jit(jax.jacfwd(f))(ETA))
     fj = jax.jit(f)
-    # the hop is piecewise smooth with kinks ~1e-5 rad apart (stick/slip switches, saturation
-    # onsets): central differences are taken inside one smooth piece
     eps = 1e-7
     for i in range(4):
         e = jnp.zeros(4).at[i].set(eps)
         fd = (float(fj(ETA + e)) - float(fj(ETA - e))) / (2 * eps)
         assert g[i] == pytest.approx(fd, rel=0.02, abs=1e-3), (i, g[i], fd)
+
+
+HALF = np.array([0.07, 0.1, 0.3, 0.6])  # half-widths of twice the thesis's box (the search's units)
+
+
+def _jac_and_differences(params, delta):
+    """d(hop, xi)/d eta (per half-width) by jacfwd and by central differences of ``delta``."""
+
+    def r(e):
+        s = default_settings(eta_d=e, hop_length=0.5, pole_balance=5.0)
+        out = hop_summary(params, simulate_hop(params, s, h=1e-4, save_every=500,
+                                               checkpoint=False, launch_duration=1.6))
+        return jnp.stack([out["hop_length_m"], out["landing_capture_error_m"]])
+
+    jac = np.asarray(jax.jit(jax.jacfwd(r))(ETA)) * HALF
+    E = np.tile(np.asarray(ETA), (8, 1))
+    for k in range(4):
+        E[2 * k, k] += delta * HALF[k]
+        E[2 * k + 1, k] -= delta * HALF[k]
+    v = np.asarray(jax.jit(jax.vmap(r))(jnp.asarray(E)))
+    return jac, ((v[0::2] - v[1::2]) / (2 * delta)).T
+
+
+def _agreement(a, b):
+    cos = float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
+    return cos, float(np.linalg.norm(a) / np.linalg.norm(b))
+
+
+COS_MIN, RATIO = 0.99, (0.85, 1.2)  # agreement: direction cosine, |jacfwd| / |differences|
+
+
+def test_gradient_is_the_slope_at_the_search_scale_only_with_the_onset_regularisation():
+    """At the scale the search steps on (1e-2 of the box half-widths) the derivative of (hop
+    length, xi) agrees with central differences in direction and size with the configured
+    touch-down regularisation (``onset`` = 0.1 mm, ``root_eps`` = 0.01 mm); with the thesis's
+    laws exactly (both 0) the fine staircase and square-root cusps that the fixed-step
+    integrator leaves at every impact make the exact derivative miss the slope."""
+    jac, fd = _jac_and_differences(P, 1e-2)
+    for row in range(2):
+        cos, ratio = _agreement(jac[row], fd[row])
+        assert cos > COS_MIN and RATIO[0] < ratio < RATIO[1], (row, cos, ratio, jac, fd)
+    assert float(P.contact.onset) > 0 and float(P.contact.root_eps) > 0
+    P0 = P._replace(contact=P.contact._replace(onset=0.0, root_eps=0.0))
+    jac0, fd0 = _jac_and_differences(P0, 1e-2)
+    bad = [_agreement(jac0[row], fd0[row]) for row in range(2)]
+    assert any(c < COS_MIN or not RATIO[0] < q < RATIO[1] for c, q in bad), (bad, jac0, fd0)
 
 
 def test_no_hop_from_rest_is_reported_not_raised():

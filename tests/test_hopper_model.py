@@ -92,9 +92,9 @@ def test_standing_hopper_stays_balanced_with_the_balance_controller():
         return mom.torque(BODY, gains, b2d.State(q=x.q[2:], dq=x.dq[2:])), c
 
     x0 = hop.stance_state(P, jnp.array([jnp.pi / 2 + 0.02, -0.03]))
-    tr = sampled_rollout(lambda t, x, u, a: hop.dynamics(P, x, u), ctrl, x0, (), period=1e-3,
-                         n_substeps=int(round(SIM["period"] / SIM["h"])), n_periods=2000,
-                         save_every=10)
+    tr = sampled_rollout(lambda t, x, u, a: hop.dynamics(P, x, u), ctrl, x0, (),
+                         period=SIM["period"], n_substeps=int(round(SIM["period"] / SIM["h"])),
+                         n_periods=int(round(2.0 / SIM["period"])), save_every=100)
     assert not bool(tr.diverged)
     qf = np.asarray(tr.ys.q[-1])
     assert abs(qf[2] - np.pi / 2) < 1e-3 and abs(qf[3]) < 1e-3

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from jaxbal.hopsim import landing_capture_error
-from jaxbal.optimise.launch import THESIS_BOX, gauss_newton_step, search_launch
+from jaxbal.optimise.launch import THESIS_BOX, band_residual, gauss_newton_step, search_launch
 from jaxbal.robots import balancer2d as b2d
 from jaxbal.robots import hopper2d as hop
 
@@ -42,8 +42,9 @@ def _fake_hops(target):
         calls.append(len(etas))
         r = (etas - c) @ A.T + np.array([target + 0.01, 0.05])
         n = len(etas)
+        # "rebalanced": the measured band of recoverable landings, [-0.06, 0.04] m
         summ = {"hop_length_m": r[:, 0], "landing_capture_error_m": r[:, 1],
-                "rebalanced": np.abs(r[:, 1]) < 0.01, "landed": np.ones(n, bool),
+                "rebalanced": (r[:, 1] > -0.06) & (r[:, 1] < 0.04), "landed": np.ones(n, bool),
                 "hop_possible": np.ones(n, bool)}
         return summ, np.broadcast_to(A, (n, 2, 4))
 
@@ -58,13 +59,43 @@ def test_search_solves_a_linear_problem_in_two_hops_and_counts_them():
     assert abs(res.hop_length_m - 0.5) < 1e-4
 
 
+def test_capture_residual_is_zero_inside_the_band_and_the_distance_outside():
+    J = np.arange(8.0).reshape(2, 4)
+    r, j = band_residual(0.004, -0.01, J, (-0.03, 0.02))
+    np.testing.assert_array_equal(r, [0.004, 0.0])
+    np.testing.assert_array_equal(j[0], J[0]) and np.testing.assert_array_equal(j[1], 0.0)
+    for xi, dist in ((0.05, 0.03), (-0.1, -0.07)):
+        r, j = band_residual(0.004, xi, J, (-0.03, 0.02))
+        assert r[1] == pytest.approx(dist, abs=1e-15)
+        np.testing.assert_array_equal(j, J)
+
+
+def test_a_chain_stuck_on_a_plateau_is_redrawn_after_patience_steps():
+    """Hop length stuck 5 mm long whatever the step (its Jacobian says otherwise): every chain
+    is a start and ``patience`` = 2 steps that do not cut the error, then a fresh draw."""
+    A = np.array([[0.3, -0.2, 0.05, 0.02], [0.0, 0.0, 0.0, 0.0]])
+
+    def jac_fn(etas):
+        n = len(etas)
+        summ = {"hop_length_m": np.full(n, 0.505), "landing_capture_error_m": np.zeros(n),
+                "rebalanced": np.ones(n, bool), "landed": np.ones(n, bool),
+                "hop_possible": np.ones(n, bool)}
+        return summ, np.broadcast_to(A, (n, 2, 4))
+
+    res = search_launch(jac_fn, 0.5, seed=0, starts=1, max_rounds=7, progress=False)
+    assert not res.success and res.hops_simulated == 7
+    assert [h["stage"] for h in res.history] == ["start", "newton", "newton"] * 2 + ["start"]
+
+
 def test_search_that_cannot_succeed_reports_the_best_hop():
     jac_fn, _ = _fake_hops(0.5)
     res = search_launch(jac_fn, 3.0, tol=1e-3, seed=0, starts=2, max_rounds=3,
                         progress=False)
     # 3 m is 2.5 m from anything this stand-in hops near: every state is "not worth refining"
     assert not res.success and res.hops_simulated == 6
-    assert "no rebalancing hop within 1 mm of 3.0 m" in res.message and res.eta is not None
+    assert res.eta is not None and res.rebalanced  # the stand-in's best draw "rebalances"
+    assert res.message == (f"best rebalancing hop {res.hop_length_m:.4f} m misses 3.0 m by more "
+                           "than 1 mm after 6 hops")
 
 
 def test_capture_error_is_the_pendulum_capture_point():

@@ -177,7 +177,8 @@ class HopPhase(NamedTuple):
     y_prev: jax.Array
     x_prev: jax.Array
     vy_switch: jax.Array
-    land_state: jax.Array  # (X, Y, dX, L, q1, q2, dq1, dq2) at the touch-down tick
+    land_state: jax.Array  # (X, Y, dX, L, q1, q2, dq1, dq2) at touch-down (interpolated)
+    obs_prev: jax.Array    # the same quantities at the previous tick
 
 
 def _crossing(y_prev, y, v_prev, v):
@@ -201,7 +202,7 @@ def initial_phase() -> HopPhase:
                     airborne=jnp.array(False), t_liftoff=nan, x_liftoff=nan, t_land=nan,
                     x_land=nan, tep_min=jnp.full((), jnp.inf), eta_actual=jnp.full(4, jnp.nan),
                     contact_lost_launch_s=z, launch_q2=nan, y_prev=z, x_prev=z,
-                    vy_switch=nan, land_state=jnp.full(8, jnp.nan))
+                    vy_switch=nan, land_state=jnp.full(8, jnp.nan), obs_prev=jnp.zeros(8))
 
 
 def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchReference,
@@ -253,10 +254,14 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
             hop.com_offset(body, x.q)[:2],
             jnp.stack([hop.com_offset_rate(body, x.q, x.dq)[0],
                        hop.momentum_about_foot(body, x.q, x.dq)]), x.q[2:], x.dq[2:]])
+        # interpolated to the touch-down instant like x_land: recorded at the tick, the
+        # capture error would jump by its rate times the period each time the impact moves
+        # past a tick, and its exact derivative would miss those jumps
+        land_cross = c.obs_prev + a_cross * (land_now - c.obs_prev)
         c = c._replace(t_land=jnp.where(land, t_cross, c.t_land),
-                       land_state=jnp.where(land, land_now, c.land_state),
+                       land_state=jnp.where(land, land_cross, c.land_state),
                        x_land=jnp.where(land, x_cross, c.x_land),
-                       y_prev=y, x_prev=x.q[0])
+                       y_prev=y, x_prev=x.q[0], obs_prev=land_now)
         phase = jnp.where(start_flight, PHASE_FLIGHT, jnp.where(land, PHASE_BALANCE, c.phase))
         c = c._replace(phase=phase.astype(jnp.int32))
         # ---- the three laws

@@ -9,18 +9,27 @@ launch state:
 * the landing capture error ``xi(eta)`` (:func:`jaxbal.hopsim.landing_capture_error`), the
   offset of the capture point from the foot at touch-down. Whether a hop rebalances is a yes/no
   outcome with no useful gradient; ``xi`` is its smooth stand-in: over random launch states the
-  hops that rebalance are those with ``xi`` in about [-0.06, 0.04] m (docs/hopper.md).
+  hops that rebalance are those with ``xi`` in about [-0.06, 0.04] m (docs/hopper.md). Its
+  residual is its distance from an inner band (-0.03, 0.02) m (:func:`band_residual`): inside
+  the band the step spends all its freedom on the hop length.
 
 Each iteration simulates every launch state of the batch once with four forward-mode tangents
 (``jax.jacfwd`` inside ``jax.vmap``: forward mode is the cheap direction for four parameters)
 and moves each by the minimum-norm Gauss–Newton step, inside a trust region, backing off when a
-step leaves the region where the hop is worth refining.
+step leaves the region where the hop is worth refining and starting afresh when a chain stalls
+on a plateau of the hop length.
+
+Two properties of the simulation make the derivative worth following (docs/hopper.md): the
+controller runs at 10 kHz (with a 1 kHz hold the hop length is rough at the 1e-4 rad scale),
+and the ground's deformation rate blends in over the first 0.1 mm of penetration
+(``ContactParams.onset``; the switch of (2.30) leaves a fine staircase in the result whose
+exact derivative misses the slope).
 
 Why not Adam or L-BFGS from optax: the success criterion is a 1 mm root of the hop length and a
 band of ``xi``; a Newton-type step on the residuals reaches them in a few hop-gradients, while a
 fixed-rate first-order method on a squared loss needs many, and the hop length has kinks on a
-1e-5 rad scale (stick/slip changes, saturation onsets; the gradient is exact between them, see
-the tests) that disturb curvature estimates.
+1e-5 rad scale (stick/slip changes, saturation onsets) and plateaus at the 0.1-box scale that
+disturb curvature estimates.
 
 Every simulated hop (forward, or forward with tangents) is counted in the result.
 """
@@ -67,7 +76,8 @@ def sample_box(rng: np.random.Generator, n: int, scale: float = 2.0) -> np.ndarr
 
 
 def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balance: float = 5.0,
-                launch_duration: float = 1.6, h: float = 1e-4, t_after: float = 2.0):
+                launch_duration: float = 1.6, h: float = 1e-4, t_after: float = 2.0,
+                period: float = 1e-4):
     """Jitted, batched ``summary(etas)`` and ``(summary, d r / d eta)`` over a leading axis.
 
     ``r = (hop length, landing capture error xi)`` (:func:`jaxbal.hopsim.landing_capture_error`);
@@ -77,7 +87,8 @@ def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balan
 
     def one(eta):
         s = default_settings(eta_d=eta, hop_length=hop_length, pole_balance=pole_balance)
-        run = simulate_hop(params, s, h=h, t_after=t_after, save_every=50, checkpoint=False,
+        run = simulate_hop(params, s, h=h, period=period, t_after=t_after,
+                           save_every=int(round(0.05 / period)), checkpoint=False,
                            launch_duration=launch_duration)
         return hop_summary(params, run)
 
@@ -150,24 +161,47 @@ def gauss_newton_step(r, jac, scale, max_step: float = 0.5, damping: float = 1e-
     return d * scale
 
 
+def band_residual(hop_error, xi, jac, band):
+    """Residuals ``(hop error, distance of xi from band)`` and their 2 x 4 Jacobian.
+
+    The capture error only has to lie in the band of recoverable landings, not at zero: inside
+    ``band`` its residual and Jacobian row are zero, so the Gauss–Newton step spends all of its
+    freedom on the hop length. (Driving ``xi`` to exactly zero pins the search to a curve on
+    which the hop length hardly changes: along ``xi = 0`` the hops of the thesis's box stay
+    4–6 mm long.)
+    """
+    lo, hi = band
+    out = xi < lo or xi > hi
+    r = np.array([hop_error, xi - min(max(xi, lo), hi)])
+    j = np.array(jac, float).copy()
+    if not out:
+        j[1] = 0.0
+    return r, j
+
+
 def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                   starts: int = 1, max_rounds: int = 40, max_newton: int = 8,
                   scale: float = 2.0, x0=None, max_step: float = 0.25,
+                  capture_band=(-0.03, 0.02), patience: int = 2, stall_ratio: float = 0.7,
                   progress: bool = True) -> LaunchSearchResult:
     """Launch state whose hop lands within ``tol`` of ``target`` and rebalances.
 
     A batch of ``starts`` launch states (``x0`` first, the rest drawn in the box ``scale``
     times the thesis's range) is refined together: every iteration simulates all of them once
     with tangents (one vmapped call of ``jac_fn``) and moves each by a Gauss–Newton step
-    (:func:`gauss_newton_step`) on the two residuals ``(hop length - target, xi)``, where
-    ``xi`` is the capture point's offset from the foot at touch-down
-    (:func:`jaxbal.hopsim.landing_capture_error`): driving ``xi`` to zero is what makes the
-    landing recoverable, so the failure to rebalance enters the search as a smooth residual
-    rather than a yes/no flag. Steps are limited to ``max_step`` (in box half-widths); a step
-    whose hop is not worth refining (the launch failed, the robot tumbled; see :func:`_sane`)
-    is retried from the last good state at half the length, a start that is not worth
-    refining is replaced by a fresh draw, and so is a state that has not succeeded after
-    ``max_newton`` steps. The search stops at the first
+    (:func:`gauss_newton_step`) on the two residuals of :func:`band_residual`: the hop-length
+    error and the distance of ``xi``, the capture point's offset from the foot at touch-down
+    (:func:`jaxbal.hopsim.landing_capture_error`), from ``capture_band``. Bringing ``xi`` into
+    the band is what makes the landing recoverable, so the failure to rebalance enters the
+    search as a smooth residual rather than a yes/no flag.
+
+    Steps are limited to ``max_step`` (in box half-widths). A step whose hop is not worth
+    refining (the launch failed, the robot tumbled; see :func:`_sane`) is retried from the last
+    good state at half its length. A chain starts afresh from a new draw when its start is not
+    worth refining, after ``max_newton`` steps, or after ``patience`` consecutive steps that
+    did not bring its merit (hop error, and a tenth of the capture residual) below
+    ``stall_ratio`` times its best: the hop length has plateaus, a few millimetres off the
+    target, that the local derivative cannot lead out of. The search stops at the first
     success or after ``max_rounds`` iterations and returns the best hop found (rebalancing
     hops first, then the smallest hop-length error).
 
@@ -190,7 +224,10 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
     if x0 is not None:
         etas[0] = np.asarray(x0, float)
     age = np.zeros(starts, int)
+    best_m = np.full(starts, np.inf)  # best merit of the current chain
+    stalls = np.zeros(starts, int)  # consecutive steps that did not cut the merit enough
     radius = np.full(starts, max_step)
+    step_len = np.zeros(starts)  # length of the last step taken (box half-widths)
     anchor: list = [None] * starts  # (eta, r, jac) of the last hop worth refining
     best = None
 
@@ -210,7 +247,8 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
             err = float(si["hop_length_m"]) - target
             hist.append({"hops": used, "stage": "newton" if age[i] else "start", "error_m": err,
                          "capture_error_m": float(si["landing_capture_error_m"]),
-                         "rebalanced": bool(si["rebalanced"])})
+                         "rebalanced": bool(si["rebalanced"]),
+                         "eta": [float(x) for x in etas[i]]})
             if np.isfinite(err) and (best is None or key(si) < key(best[1])):
                 best = (etas[i].copy(), si)
             if _ok(summ, i, target, tol) and done is None:
@@ -220,21 +258,33 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
         for i in range(starts):
             sane = _sane(summ, i, target) and np.all(np.isfinite(jac[i]))
             if sane:
-                r = np.array([float(summ["hop_length_m"][i]) - target,
-                              float(summ["landing_capture_error_m"][i])])
-                anchor[i] = (etas[i].copy(), r, jac[i])
-            elif anchor[i] is not None and radius[i] > max_step / 16:
-                radius[i] *= 0.5  # the step left the region worth refining: back off
+                r, j = band_residual(float(summ["hop_length_m"][i]) - target,
+                                     float(summ["landing_capture_error_m"][i]), jac[i],
+                                     capture_band)
+                anchor[i] = (etas[i].copy(), r, j)
+                radius[i] = max_step
+                m = math.hypot(r[0], 0.1 * r[1])  # metres of hop error; xi weighs a tenth
+                stalls[i] = stalls[i] + 1 if (age[i] and m > stall_ratio * best_m[i]) else 0
+                best_m[i] = min(best_m[i], m)
+            elif anchor[i] is not None and 0.5 * step_len[i] > max_step / 16:
+                # the step left the region worth refining: back off to half of its length
+                # (halving the radius alone would repeat a step shorter than the radius)
+                radius[i] = 0.5 * step_len[i]
             else:
                 anchor[i], age[i], radius[i] = None, 0, max_step
+                best_m[i], stalls[i] = np.inf, 0
                 etas[i] = sample_box(rng, 1, scale)[0]
                 continue
-            if age[i] >= max_newton:
+            if age[i] >= max_newton or stalls[i] >= patience:
+                # an old chain, or one stuck on a plateau of the hop length: start afresh
                 anchor[i], age[i], radius[i] = None, 0, max_step
+                best_m[i], stalls[i] = np.inf, 0
                 etas[i] = sample_box(rng, 1, scale)[0]
                 continue
             e0, r0, j0 = anchor[i]
-            etas[i] = e0 + gauss_newton_step(r0, j0, half, max_step=radius[i])
+            d = gauss_newton_step(r0, j0, half, max_step=radius[i])
+            step_len[i] = float(np.linalg.norm(d / half))
+            etas[i] = e0 + d
             age[i] += 1
     if bar is not None:
         bar.close()

@@ -60,6 +60,9 @@ _CONTACT = {
     "dn": Field("positive", "normal damping D_n, N s/m^1.5"),
     "dt": Field("positive", "tangential damping D_t, N s/m^1.5"),
     "mu": Field("positive", "coefficient of friction"),
+    "onset": Field("nonnegative", "penetration over which the ground deformation rate blends "
+                   "in at touch-down, m (0: the switch of (2.30))"),
+    "root_eps": Field("nonnegative", "regularisation of the sqrt(z) of (4.7)-(4.8), m (0: exact)"),
 }
 _ACT = {"tau_max": Field("positive", "knee torque limit, N m")}
 _SIM = {"h": Field("positive", "plant RK4 substep, s"),
@@ -76,7 +79,8 @@ def load_params(path: str | Path = "hopper2d") -> tuple[HopperParams, dict]:
         raise ConfigError(f"{where}: unknown entry '{unknown[0]}' (known: {', '.join(sorted(known))})")
     g = validate_table({"g": data.get("g", 9.81)}, {"g": Field("positive", "gravity")}, where)["g"]
     body = validate_table(data.get("body"), _BODY, f"{where} [body]")
-    contact = validate_table(data.get("contact"), _CONTACT, f"{where} [contact]")
+    contact = validate_table(data.get("contact"), _CONTACT, f"{where} [contact]",
+                             optional={"onset": 0.0, "root_eps": 0.0})
     act = validate_table(data.get("actuator"), _ACT, f"{where} [actuator]")
     sim = validate_table(data.get("simulation"), _SIM, f"{where} [simulation]")
     n_sub = sim["period"] / sim["h"]

@@ -125,7 +125,8 @@ def hop_figures(out):
     run_thesis = sim_fn(jnp.asarray(THESIS_ETA))
     thesis = _np(hop_summary(P, run_thesis))
     # 2. the launch state found by the gradient search, starting from the thesis's one
-    _, jac_fn = make_hop_fn(P, hop_length=L_H, launch_duration=DUR, h=sim["h"])
+    _, jac_fn = make_hop_fn(P, hop_length=L_H, launch_duration=DUR, h=sim["h"],
+                            period=sim["period"])
     t0 = time.perf_counter()
     res = search_launch(jac_fn, L_H, seed=0, starts=1, x0=THESIS_ETA, progress=False)
     search_s = time.perf_counter() - t0

@@ -80,6 +80,9 @@ def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balan
                 period: float = 1e-4):
     """Jitted, batched ``summary(etas)`` and ``(summary, d r / d eta)`` over a leading axis.
 
+    The hop is simulated with RK4 substeps ``h`` and the controller at ``period`` (10 kHz by
+    default, as in ``configs/hopper2d.toml``; see the module docstring for why not 1 kHz).
+
     ``r = (hop length, landing capture error xi)`` (:func:`jaxbal.hopsim.landing_capture_error`);
     its 2 x 4 Jacobian per launch state comes from ``jax.jacfwd`` (four tangents ride along one
     hop: forward mode is the cheap direction for four parameters).

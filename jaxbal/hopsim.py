@@ -119,7 +119,8 @@ def hop_summary(params: hop.HopperParams, run: HopRun) -> dict:
         "hop_length_m": hop_len,
         "final_foot_x_m": qf[0],
         "total_slip_m": qf[0] - hop_len,
-        "max_abs_torque_nm": jnp.max(jnp.abs(run.traj.us)),
+        # every controller tick (the saved samples are sparser and could miss the peak)
+        "max_abs_torque_nm": c.max_abs_tau,
         "contact_lost_in_launch_s": c.contact_lost_launch_s,
         "rebalanced": rebalanced,
         "final_q": qf,

@@ -106,3 +106,20 @@ def test_optimised_set_vs_hand_tuned_batch_and_1000_draws():
     assert c_opt < c_hand
     assert o["success_rate"] > h["success_rate"]
     assert o["settle_median_s"] < h["settle_median_s"]
+
+
+def test_front_keeps_exactly_the_non_dominated_sets():
+    """benchmarks/swivel_front.py's front: a set stays unless another is at least as good on
+    both numbers (higher success, shorter settling) and better on one."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "swivel_front.py"
+    spec = importlib.util.spec_from_file_location("swivel_front", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    succ = [0.70, 0.74, 0.80, 0.74, 0.60, 0.80]
+    med = [1.00, 1.10, 1.50, 1.20, 1.00, 1.60]
+    # 3 is dominated by 1 (same success, slower), 4 by 0, 5 by 2; ties on both are kept
+    assert mod.front(succ, med) == [0, 1, 2]
+    assert mod.front([0.5, 0.5], [1.0, 1.0]) == [0, 1]

@@ -40,6 +40,17 @@ def test_hop_lands_near_target_and_rebalances(good):
     assert abs(float(good["total_slip_m"])) < 0.05
 
 
+def test_max_torque_is_over_every_tick_not_the_saved_samples(good):
+    """hop.json's max |torque| is the running maximum over every controller tick: equal to the
+    maximum over a run that saves every tick, and not below the sparse run's samples."""
+    s = default_settings(eta_d=ETA, hop_length=0.5, pole_balance=5.0)
+    run = jax.jit(lambda: simulate_hop(P, s, h=1e-4, save_every=1, checkpoint=False,
+                                       launch_duration=1.6))()
+    dense = float(hop_summary(P, run)["max_abs_torque_nm"])
+    assert dense == pytest.approx(float(np.max(np.abs(np.asarray(run.traj.us)))), abs=1e-12)
+    assert dense == pytest.approx(float(good["max_abs_torque_nm"]), abs=1e-9)
+
+
 def test_step_size_is_converged_for_the_hop(good):
     fine = _summary(ETA, h=5e-5)
     assert abs(float(fine["hop_length_m"]) - float(good["hop_length_m"])) < 1e-4

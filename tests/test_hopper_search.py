@@ -70,10 +70,8 @@ def test_capture_residual_is_zero_inside_the_band_and_the_distance_outside():
         np.testing.assert_array_equal(j, J)
 
 
-def test_a_chain_stuck_on_a_plateau_is_redrawn_after_patience_steps():
-    """Hop length stuck 5 mm long whatever the step (its Jacobian says otherwise): every chain
-    is a start and ``patience`` = 2 steps that do not cut the error, then a fresh draw."""
-    A = np.array([[0.3, -0.2, 0.05, 0.02], [0.0, 0.0, 0.0, 0.0]])
+def _plateau_hops(A):
+    """Hop length stuck 5 mm long whatever the step (its Jacobian ``A`` says otherwise)."""
 
     def jac_fn(etas):
         n = len(etas)
@@ -82,9 +80,39 @@ def test_a_chain_stuck_on_a_plateau_is_redrawn_after_patience_steps():
                 "hop_possible": np.ones(n, bool)}
         return summ, np.broadcast_to(A, (n, 2, 4))
 
-    res = search_launch(jac_fn, 0.5, seed=0, starts=1, max_rounds=7, progress=False)
+    return jac_fn
+
+
+def test_a_chain_stuck_on_a_plateau_is_redrawn_after_patience_steps():
+    """Without the ratio test: every chain is a start and ``patience`` = 2 steps that do not
+    cut the error, then a fresh draw."""
+    jac_fn = _plateau_hops(np.array([[0.3, -0.2, 0.05, 0.02], [0.0, 0.0, 0.0, 0.0]]))
+    res = search_launch(jac_fn, 0.5, seed=0, starts=1, max_rounds=7, progress=False,
+                        min_ratio=-np.inf)
     assert not res.success and res.hops_simulated == 7
     assert [h["stage"] for h in res.history] == ["start", "newton", "newton"] * 2 + ["start"]
+
+
+def test_a_step_that_does_not_deliver_the_predicted_cut_ends_the_chain():
+    """With the trust-region ratio test (default 1/4): the first step on the plateau cuts the
+    merit by 0 of its predicted cut, so the chain is redrawn after one step."""
+    jac_fn = _plateau_hops(np.array([[0.3, -0.2, 0.05, 0.02], [0.0, 0.0, 0.0, 0.0]]))
+    res = search_launch(jac_fn, 0.5, seed=0, starts=1, max_rounds=7, progress=False)
+    assert not res.success and res.hops_simulated == 7
+    assert [h["stage"] for h in res.history] == ["start", "newton"] * 3 + ["start"]
+
+
+def test_the_ratio_test_keeps_a_chain_whose_steps_deliver_what_they_predict():
+    """On the linear stand-in the ratio is exactly 1: with a trust region too small to reach
+    the target in one step, one chain walks there in several cut steps, never redrawn."""
+    jac_fn, calls = _fake_hops(0.5)
+    res = search_launch(jac_fn, 0.5, tol=1e-4, seed=0, starts=1, progress=False,
+                        max_step=0.05, max_newton=100, max_rounds=100, patience=100)
+    stages = [h["stage"] for h in res.history]
+    assert res.success and stages[0] == "start" and set(stages[1:]) == {"newton"}
+    assert len(stages) > 3  # the cut steps really were needed
+    merits = [abs(h["error_m"]) for h in res.history]
+    assert all(b < a for a, b in zip(merits[:-1], merits[1:], strict=True))
 
 
 def test_search_that_cannot_succeed_reports_the_best_hop():

@@ -179,6 +179,7 @@ class HopPhase(NamedTuple):
     vy_switch: jax.Array
     land_state: jax.Array  # (X, Y, dX, L, q1, q2, dq1, dq2) at touch-down (interpolated)
     obs_prev: jax.Array    # the same quantities at the previous tick
+    max_abs_tau: jax.Array  # largest |torque| commanded so far (every tick, after saturation)
 
 
 def _crossing(y_prev, y, v_prev, v):
@@ -202,7 +203,8 @@ def initial_phase() -> HopPhase:
                     airborne=jnp.array(False), t_liftoff=nan, x_liftoff=nan, t_land=nan,
                     x_land=nan, tep_min=jnp.full((), jnp.inf), eta_actual=jnp.full(4, jnp.nan),
                     contact_lost_launch_s=z, launch_q2=nan, y_prev=z, x_prev=z,
-                    vy_switch=nan, land_state=jnp.full(8, jnp.nan), obs_prev=jnp.zeros(8))
+                    vy_switch=nan, land_state=jnp.full(8, jnp.nan), obs_prev=jnp.zeros(8),
+                    max_abs_tau=z)
 
 
 def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchReference,
@@ -283,6 +285,7 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
         tau = jnp.where(c.phase == PHASE_LAUNCH, tau_launch,
                         jnp.where(c.phase == PHASE_FLIGHT, tau_flight, tau_bal))
         tau = jnp.clip(tau, -params.tau_max, params.tau_max)
+        c = c._replace(max_abs_tau=jnp.maximum(c.max_abs_tau, jnp.abs(tau)))
         return tau, c
 
     return controller

@@ -182,10 +182,16 @@ def band_residual(hop_error, xi, jac, band):
     return r, j
 
 
+def _merit(r) -> float:
+    """Merit of the residuals of :func:`band_residual`: metres of hop error, xi weighs a tenth."""
+    return math.hypot(float(r[0]), 0.1 * float(r[1]))
+
+
 def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                   starts: int = 1, max_rounds: int = 40, max_newton: int = 8,
                   scale: float = 2.0, x0=None, max_step: float = 0.25,
                   capture_band=(-0.03, 0.02), patience: int = 2, stall_ratio: float = 0.7,
+                  min_ratio: float = 0.25,
                   progress: bool = True) -> LaunchSearchResult:
     """Launch state whose hop lands within ``tol`` of ``target`` and rebalances.
 
@@ -204,7 +210,13 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
     worth refining, after ``max_newton`` steps, or after ``patience`` consecutive steps that
     did not bring its merit (hop error, and a tenth of the capture residual) below
     ``stall_ratio`` times its best: the hop length has plateaus, a few millimetres off the
-    target, that the local derivative cannot lead out of. The search stops at the first
+    target, that the local derivative cannot lead out of. A chain also starts afresh after one
+    step whose actual cut of the merit is less than ``min_ratio`` of the cut the linear model
+    predicted (the trust-region ratio rho of a Gauss–Newton step; 1/4 is the usual threshold
+    below which the model is not trusted, e.g. Nocedal & Wright, *Numerical Optimization*,
+    2nd ed., Algorithm 4.1): on a plateau a shorter step does not help, since the local slope
+    is right but the hop length has a floor above the target along it (``min_ratio = -inf``
+    turns the test off). The search stops at the first
     success or after ``max_rounds`` iterations and returns the best hop found (rebalancing
     hops first, then the smallest hop-length error).
 
@@ -232,6 +244,8 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
     radius = np.full(starts, max_step)
     step_len = np.zeros(starts)  # length of the last step taken (box half-widths)
     anchor: list = [None] * starts  # (eta, r, jac) of the last hop worth refining
+    m_pred = np.full(starts, np.nan)  # merit the linear model predicted for the last step
+    m_anchor = np.full(starts, np.nan)  # merit at the anchor of the last step
     best = None
 
     def key(summ_i):
@@ -266,9 +280,17 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                                      capture_band)
                 anchor[i] = (etas[i].copy(), r, j)
                 radius[i] = max_step
-                m = math.hypot(r[0], 0.1 * r[1])  # metres of hop error; xi weighs a tenth
+                m = _merit(r)
                 stalls[i] = stalls[i] + 1 if (age[i] and m > stall_ratio * best_m[i]) else 0
                 best_m[i] = min(best_m[i], m)
+                cut = m_anchor[i] - m_pred[i]
+                rho = (m_anchor[i] - m) / cut if (age[i] and cut > 0) else 1.0
+                m_anchor[i] = m
+                if rho < min_ratio:
+                    anchor[i], age[i], radius[i] = None, 0, max_step
+                    best_m[i], stalls[i] = np.inf, 0
+                    etas[i] = sample_box(rng, 1, scale)[0]
+                    continue
             elif anchor[i] is not None and 0.5 * step_len[i] > max_step / 16:
                 # the step left the region worth refining: back off to half of its length
                 # (halving the radius alone would repeat a step shorter than the radius)
@@ -286,6 +308,7 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                 continue
             e0, r0, j0 = anchor[i]
             d = gauss_newton_step(r0, j0, half, max_step=radius[i])
+            m_pred[i] = _merit(r0 + j0 @ d)
             step_len[i] = float(np.linalg.norm(d / half))
             etas[i] = e0 + d
             age[i] += 1

@@ -40,23 +40,17 @@ def front(succ, med):
     return idx
 
 
-def paired(rob, name, ref):
-    """Outcome of set ``name`` against ``ref`` on the same draws."""
-    s, h = rob["sets"][name], rob["sets"][ref]
-    both = s["success"] & h["success"]
-    d = s["settle"][both] - h["settle"][both]
-    return {"only_this": int((s["success"] & ~h["success"]).sum()),
-            "only_ref": int((~s["success"] & h["success"]).sum()),
-            "settle_diff_median_s": float(np.median(d)) if both.any() else None,
-            "settle_diff_mean_s": float(np.mean(d)) if both.any() else None}
-
-
 def summary(rob, ref="hand_tuned"):
+    """Per set: gains, success rate, settling times and the paired comparison with ``ref``."""
+    from jaxbal.optimise.gains import paired_outcomes
+
     out = {}
+    h = rob["sets"][ref]
     for name, s in rob["sets"].items():
         out[name] = {"gains": s["gains"], "success_rate": s["success_rate"],
                      "settle_median_s": s["settle_median_s"], "settle_p90_s": s["settle_p90_s"],
-                     "vs_" + ref: paired(rob, name, ref)}
+                     "vs_" + ref: paired_outcomes(s["success"], s["settle"], h["success"],
+                                                  h["settle"])}
     return out
 
 
@@ -117,7 +111,8 @@ def main(argv=None) -> int:
     for k, v in held.items():
         print(f"held out {k:14s} success {v['success_rate']:.3f} median settle "
               f"{v['settle_median_s']:.2f} s  vs hand: +{v['vs_hand_tuned']['only_this']} "
-              f"-{v['vs_hand_tuned']['only_ref']} draws, paired settle "
+              f"-{v['vs_hand_tuned']['only_ref']} draws (McNemar p "
+              f"{v['vs_hand_tuned']['mcnemar_p']:.2g}), paired settle "
               f"{v['vs_hand_tuned']['settle_diff_median_s']:+.3f} s")
     dominates = [k for k, v in held.items() if k != "hand_tuned"
                  and v["success_rate"] > held["hand_tuned"]["success_rate"]

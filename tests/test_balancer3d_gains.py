@@ -123,3 +123,21 @@ def test_front_keeps_exactly_the_non_dominated_sets():
     # 3 is dominated by 1 (same success, slower), 4 by 0, 5 by 2; ties on both are kept
     assert mod.front(succ, med) == [0, 1, 2]
     assert mod.front([0.5, 0.5], [1.0, 1.0]) == [0, 1]
+
+
+def test_paired_outcomes_counts_discordant_draws_and_mcnemar_p():
+    """McNemar's test on the draws only one set recovers; p from the chi-square(1) tail."""
+    from scipy.stats import chi2
+
+    rng = np.random.default_rng(3)
+    a, r = rng.random(1000) < 0.72, rng.random(1000) < 0.70
+    sa, sr = np.where(a, rng.uniform(0.9, 1.5, 1000), np.inf), np.where(r, 1.1, np.inf)
+    out = og.paired_outcomes(a, sa, r, sr)
+    b, c = int((a & ~r).sum()), int((~a & r).sum())
+    assert (out["only_this"], out["only_ref"]) == (b, c)
+    assert out["mcnemar_chi2"] == pytest.approx((b - c) ** 2 / (b + c))
+    assert out["mcnemar_p"] == pytest.approx(chi2.sf((b - c) ** 2 / (b + c), 1), rel=1e-9)
+    assert out["settle_diff_median_s"] == pytest.approx(np.median(sa[a & r] - 1.1))
+    # identical sets: nothing discordant, p = 1
+    same = og.paired_outcomes(a, sa, a, sa)
+    assert same["only_this"] == same["only_ref"] == 0 and same["mcnemar_p"] == 1.0

@@ -107,6 +107,10 @@ def _tune_swivel(args) -> int:
         summary[name] = {k: v for k, v in r.items() if k not in ("settle", "success")}
         print(f"robustness {name}: success {r['success_rate']:.3f} ({r['n_success']}/{rob['n']}), "
               f"median settle {r['settle_median_s']:.3f} s, p90 {r['settle_p90_s']:.3f} s")
+    pr = rob["sets"]["optimised"]["paired"]
+    print(f"paired: {pr['only_this']} draws recovered only by the optimised set, {pr['only_ref']} "
+          f"only by the hand-tuned one (McNemar p = {pr['mcnemar_p']:.3g}); settling on the draws "
+          f"both recover: median difference {pr['settle_diff_median_s']:+.3f} s")
     metrics = {
         "batch_cost_hand_tuned": float(c_hand),
         "batch_cost_optimised": float(c_opt),
@@ -118,6 +122,10 @@ def _tune_swivel(args) -> int:
         "settle_median_optimised_s": summary["optimised"]["settle_median_s"],
         "settle_p90_hand_tuned_s": summary["hand_tuned"]["settle_p90_s"],
         "settle_p90_optimised_s": summary["optimised"]["settle_p90_s"],
+        "robustness_only_optimised": pr["only_this"],
+        "robustness_only_hand_tuned": pr["only_ref"],
+        "robustness_mcnemar_p": pr["mcnemar_p"],
+        "settle_paired_median_diff_s": pr["settle_diff_median_s"],
         "sweep_cost_hand_tuned": float(j_hand),
         "sweep_cost_optimised": float(j_opt),
         "settle_term_hand_tuned": float(s_hand),

@@ -28,6 +28,7 @@ one run. The CLI verb ``jaxbal tune-swivel`` (``jaxbal.cli.balancer3d``) drives 
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple, Sequence
 
 import jax
@@ -54,6 +55,7 @@ __all__ = [
     "search_swivel",
     "upright_error",
     "robustness",
+    "paired_outcomes",
 ]
 
 #: Table 5.3: (psi, gamma, X_err) and the q2…q5 columns (q1 = 0) of the straightening motions.
@@ -384,6 +386,29 @@ def search_swivel(p: b3.Params, start: bs.SwivelGains, batch: Scenario, *, steps
     return to_gains(X[i]), history
 
 
+def paired_outcomes(success, settle, success_ref, settle_ref) -> dict:
+    """Compare two gain sets on the same draws (outputs of :func:`robustness`).
+
+    Returns the number of draws only this set recovers (``only_this``) and only the reference
+    does (``only_ref``), McNemar's statistic ``(b - c)^2 / (b + c)`` for those discordant counts
+    with its chi-square (1 degree of freedom) p-value, the two-sided probability that the
+    difference in success rate is sampling noise of the draws (McNemar 1947), and the median
+    and mean settling-time difference on the draws both recover (a paired comparison: the
+    medians of each set's own successes are over different draws, so a set that recovers
+    harder starts is charged for their slower settling).
+    """
+    success, success_ref = np.asarray(success, bool), np.asarray(success_ref, bool)
+    b = int((success & ~success_ref).sum())
+    c = int((~success & success_ref).sum())
+    chi2 = (b - c) ** 2 / (b + c) if b + c else 0.0
+    both = success & success_ref
+    d = np.asarray(settle)[both] - np.asarray(settle_ref)[both]
+    return {"only_this": b, "only_ref": c, "mcnemar_chi2": float(chi2),
+            "mcnemar_p": float(math.erfc(math.sqrt(chi2 / 2.0))),
+            "settle_diff_median_s": float(np.median(d)) if both.any() else float("nan"),
+            "settle_diff_mean_s": float(np.mean(d)) if both.any() else float("nan")}
+
+
 def upright_error(y) -> jax.Array:
     """Largest angle of either link from the vertical (rad): zero only at the upright pose."""
     R3, R6 = b3.body_frames(b3.expand(y))
@@ -402,7 +427,8 @@ def robustness(p: b3.Params, gain_sets: dict[str, bs.SwivelGains], *, n: int = 1
     after which it stays below ``band_deg``.
 
     Returns a dict with, for each set, the success rate, median and 90th-percentile settling
-    time of the successes, and the raw per-draw arrays (``settle`` and ``success``).
+    time of the successes, the raw per-draw arrays (``settle`` and ``success``) and, for every
+    set after the first, ``paired``: :func:`paired_outcomes` against the first set.
     """
     draws = draw_starts(n, seed, psi_max_deg, gamma_max_deg, x_max)
     inv = jax.jit(jax.vmap(lambda a, b, c, d: b3.q_from_plane(p, a, b, c, d)))
@@ -444,5 +470,10 @@ def robustness(p: b3.Params, gain_sets: dict[str, bs.SwivelGains], *, n: int = 1
             "settle": settle,
             "success": ok,
         }
+    names = list(out["sets"])
+    for name in names[1:]:
+        a, r = out["sets"][name], out["sets"][names[0]]
+        out["sets"][name]["paired"] = {"reference": names[0], **paired_outcomes(
+            a["success"], a["settle"], r["success"], r["settle"])}
     out["draws"] = draws
     return out

@@ -271,7 +271,64 @@ def hop_figures(out):
          notes=f"Torque limit {P.tau_max:g} N m.")
     _animate(out, body, t, q, fy, fx)
     _thesis_eta_sweep(out, P, sim, THESIS_ETA, DUR, save)
+    _launch_duration_sweep(P, sim, THESIS_ETA, L_H, DUR, save)
     return record
+
+
+def _launch_duration_sweep(P, sim, eta, lh, dur, save):
+    """The thesis's launch state against the launch duration (how much of the time-reversed
+    balancing run is kept as the launch reference; §4.2.2 cuts off its near-upright start
+    without saying how much)."""
+    from jaxbal.hopsim import default_settings, hop_summary, simulate_hop
+
+    durations = (1.0, 1.2, 1.4, 1.6, 1.8, 2.0, 2.4)
+    rows = []
+    for d in durations:
+        def one(e, d=d):
+            s = default_settings(eta_d=e, hop_length=lh, pole_balance=5.0)
+            run = simulate_hop(P, s, h=sim["h"], period=sim["period"], save_every=50,
+                               checkpoint=False, launch_duration=d)
+            ts, y = run.traj.ts, run.traj.ys.q[:, 1]
+            t_off = jnp.min(jnp.where((y > 0) & (ts < d), ts, jnp.inf))
+            return hop_summary(P, run), t_off
+
+        summ, t_off = jax.jit(one)(jnp.asarray(eta))
+        rows.append((_np(summ), float(t_off)))
+    hop_m = np.array([float(r[0]["hop_length_m"]) for r in rows])
+    xi = np.array([float(r[0]["landing_capture_error_m"]) for r in rows])
+    ok = np.array([bool(r[0]["rebalanced"]) for r in rows])
+    tep = np.array([float(r[0]["tep_min"]) for r in rows])
+    lost = np.array([float(r[0]["contact_lost_in_launch_s"]) for r in rows])
+    t_off = np.array([r[1] for r in rows])
+    D = np.array(durations)
+    fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    a1.plot(D, hop_m, "-", color="C0", lw=0.8)
+    a1.scatter(D[ok], hop_m[ok], color="C0", label="rebalances")
+    a1.scatter(D[~ok], hop_m[~ok], facecolors="none", edgecolors="C0", label="falls")
+    a1.axhline(lh, color="k", ls="--", lw=0.8)
+    a1.set_ylabel("hop length (m)")
+    a1.legend(fontsize=8)
+    a2.plot(D, xi, "o-", ms=4)
+    a2.axhspan(-0.06, 0.04, color="g", alpha=0.12, label="rebalancing band (measured)")
+    a2.set_ylabel("capture error $\\xi$ (m)")
+    a2.legend(fontsize=8)
+    a3.plot(D, t_off, "o-", ms=4, label="our launch: contact first lost")
+    a3.axhline(1.1, color="k", ls="--", lw=0.8, label="thesis (§4.2.2): about 1.1 s")
+    a3.set_ylabel("time (s)")
+    a3.set_xlabel("launch duration (s of the time-reversed run kept)")
+    a3.legend(fontsize=8)
+    for a in (a1, a2, a3):
+        a.grid(alpha=0.3)
+        a.axvline(dur, color="grey", lw=0.8)
+    a1.set_title(f"Thesis launch state {list(eta)}, $L_H$ = {lh} m: effect of the launch duration",
+                 fontsize=10)
+    save("launch_duration", "Thesis launch state: hop and rebalancing vs launch duration", fig,
+         {"launch_durations_s": D, "hop_length_m": hop_m, "capture_error_m": xi,
+          "rebalanced": ok, "tep_min": tep, "contact_lost_in_launch_s": lost,
+          "contact_first_lost_at_s": t_off, "used_duration_s": dur},
+         notes=f"The hop of hop.json uses {dur:g} s (grey line): with it the launch loses "
+               "contact at the time the thesis describes (about 1.1 s); longer launches lose it "
+               "later. Hollow markers: the robot falls after landing.")
 
 
 def _thesis_eta_sweep(out, P, sim, eta, dur, save):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from jaxbal.control import hopping as hc
@@ -19,7 +20,8 @@ from jaxbal.integrate import Trajectory, sampled_rollout
 from jaxbal.robots import balancer2d as b2d
 from jaxbal.robots import hopper2d as hop
 
-__all__ = ["HopRun", "simulate_hop", "hop_summary", "landing_capture_error", "default_settings"]
+__all__ = ["HopRun", "simulate_hop", "continue_hop", "hop_summary", "landing_capture_error",
+           "default_settings"]
 
 THESIS_ETA = (2.04, -1.45, -4.4, 7.5)
 
@@ -40,13 +42,17 @@ def default_settings(eta_d=THESIS_ETA, hop_length=0.5, pole_track=7.0, pole_bala
 
 
 def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=1e-4, period=1e-4,
-                 t_after=2.0, t_balance=3.0, save_every=1, checkpoint=True,
+                 t_after=2.0, t_balance=None, save_every=1, checkpoint=True,
                  max_launch=3.0, feedforward=True, save_controller=False,
                  launch_duration=None, from_launch_state=False) -> HopRun:
     """Simulate one hop: launch (reference duration), then ``t_after`` seconds of flight+balance.
 
     The simulated horizon is fixed (``max_launch + t_after``) so that the function can be
     vmapped over launch states; a launch reference longer than ``max_launch`` is cut.
+
+    ``t_balance``: length of the time-reversed balancing run that makes the launch reference
+    (default: 3 s with the data-dependent cut, else 50 ms beyond ``launch_duration``; the
+    reference only uses the run up to the cut, so a longer run gives the same hop).
 
     ``from_launch_state`` skips the launch: the robot starts exactly at ``eta_d`` with the foot
     on the ground surface (foot at rest, joints at the rates of eta_d) and the flight law takes
@@ -55,6 +61,10 @@ def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=1e-4, 
     built, and unused, so that both variants share one code path.)
     """
     n_sub = int(round(period / h))
+    if t_balance is None:
+        # the reversed balancing run is used up to the launch's duration (and checked for being
+        # upright there), or, with the data-dependent cut, until it stays upright
+        t_balance = 3.0 if launch_duration is None else launch_duration + 0.05
     ref = hc.launch_reference(params.body, settings.eta_d, pole=settings.pole_reference,
                               t_balance=t_balance, period=period, tau_max=params.tau_max,
                               duration=launch_duration)
@@ -74,6 +84,39 @@ def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=1e-4, 
                            n_periods=n_periods, save_every=save_every, checkpoint=checkpoint,
                            bound=1e4, save_controller=save_controller)
     return HopRun(traj=traj, ref=ref, settings=settings)
+
+
+def continue_hop(params: hop.HopperParams, run: HopRun, t_more: float, *, h=1e-4, period=1e-4,
+                 save_every=1, feedforward=True) -> HopRun:
+    """Run ``run`` on for ``t_more`` seconds from its last state and controller state.
+
+    ``simulate_hop`` for a horizon ``T`` followed by ``continue_hop`` for ``t_more`` is the
+    same hop as one run for ``T + t_more`` (up to the rounding of the sampling instants), so
+    a derivative that only needs the first part of the hop (the touch-down) can ride along that
+    part alone (:func:`jaxbal.optimise.launch.make_hop_fn`). ``h``, ``period``,
+    ``save_every`` and ``feedforward`` must be those of ``run``.
+    """
+    n_sub = int(round(period / h))
+    n_periods = int(round(t_more / period))
+    if n_periods < save_every or n_periods % save_every:
+        raise ValueError(f"t_more = {t_more} s must be a positive multiple of save_every "
+                         f"({save_every}) controller periods of {period} s")
+    tr = run.traj
+    x0 = jax.tree_util.tree_map(lambda a: a[-1], tr.ys)
+    ctrl = hc.hop_controller(params, run.settings, run.ref, feedforward=feedforward)
+    more = sampled_rollout(lambda t, x, u, a: hop.dynamics(params, x, u), ctrl, x0, tr.c_final,
+                           period=period, n_substeps=n_sub, n_periods=n_periods, t0=tr.ts[-1],
+                           save_every=save_every, checkpoint=False, bound=1e4)
+
+    def cat(a, b):
+        return jnp.concatenate([a, b[1:]], axis=0)
+
+    traj = Trajectory(ts=cat(tr.ts, more.ts), ys=jax.tree_util.tree_map(cat, tr.ys, more.ys),
+                      us=jax.tree_util.tree_map(cat, tr.us, more.us),
+                      diverged=tr.diverged | more.diverged,
+                      t_diverged=jnp.minimum(tr.t_diverged, more.t_diverged), cs=None,
+                      c_final=more.c_final)
+    return HopRun(traj=traj, ref=run.ref, settings=run.settings)
 
 
 def landing_capture_error(params: hop.HopperParams, land_state):

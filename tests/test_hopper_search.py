@@ -157,3 +157,41 @@ def test_hop_from_the_exact_launch_state_starts_in_flight_with_the_pinned_veloci
     # an exact launch lifts off within a few controller periods (no launch tracking at all)
     assert 0.0 <= float(s["takeoff_time_s"]) < 0.01
     assert np.isfinite(float(s["landing_capture_error_m"]))
+
+
+def test_short_tangent_run_and_short_reference_give_the_full_hops_jacobian_and_summary():
+    """make_hop_fn's shortcuts (tangents only up to ``jac_horizon`` after the launch, then the
+    same run continued without them; the reversed balancing run only as long as the launch)
+    change nothing: Jacobian and summary equal those of tangents along the whole hop with the
+    default 3 s reference run, computed here independently."""
+    from jaxbal.hopsim import THESIS_ETA, default_settings, hop_summary, simulate_hop
+    from jaxbal.optimise.launch import make_hop_fn
+
+    period = 2e-4  # coarser than the search's 1e-4 to keep the test short; same code path
+    kw = dict(h=period, period=period, launch_duration=1.6)
+    eta = jnp.asarray([THESIS_ETA, (2.03, -1.44, -4.38, 7.45)])
+
+    def full(e):
+        s = default_settings(eta_d=e, hop_length=0.5, pole_balance=5.0)
+        run = simulate_hop(P, s, t_after=2.0, t_balance=3.0, save_every=250, checkpoint=False,
+                           **kw)
+        out = hop_summary(P, run)
+        return jnp.stack([out["hop_length_m"], out["landing_capture_error_m"]]), out
+
+    J_ref, s_ref = jax.jit(jax.vmap(jax.jacfwd(full, has_aux=True)))(eta)
+    batch_fn, jac_fn = make_hop_fn(P, jac_horizon=1.0, **kw)
+    s_new, J_new = jac_fn(eta)
+    s_fwd = batch_fn(eta)
+    assert bool(jnp.all(s_ref["landed"]))  # the states do hop, so the Jacobian is finite
+    np.testing.assert_allclose(J_new, J_ref, rtol=1e-9, atol=1e-9)
+    for s in (s_new, s_fwd):
+        for k, v in s_ref.items():
+            if v.dtype == bool:
+                np.testing.assert_array_equal(s[k], v, err_msg=k)
+            else:
+                np.testing.assert_allclose(s[k], v, rtol=1e-9, atol=1e-12, err_msg=k)
+    # a horizon that ends before touch-down gives no derivative, never a wrong one
+    _, J_early = make_hop_fn(P, jac_horizon=0.1, **kw)[1](eta[:1])
+    assert bool(jnp.all(jnp.isnan(J_early)))
+    with pytest.raises(ValueError, match="jac_horizon"):
+        make_hop_fn(P, jac_horizon=5.0, **kw)

@@ -44,7 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxbal.hopsim import THESIS_ETA, default_settings, hop_summary, simulate_hop
+from jaxbal.hopsim import THESIS_ETA, continue_hop, default_settings, hop_summary, simulate_hop
 from jaxbal.robots import hopper2d as hop
 
 __all__ = ["THESIS_BOX", "LaunchSearchResult", "make_hop_fn", "sample_box", "search_launch",
@@ -77,7 +77,7 @@ def sample_box(rng: np.random.Generator, n: int, scale: float = 2.0) -> np.ndarr
 
 def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balance: float = 5.0,
                 launch_duration: float = 1.6, h: float = 1e-4, t_after: float = 2.0,
-                period: float = 1e-4):
+                period: float = 1e-4, jac_horizon: float | None = 1.0):
     """Jitted, batched ``summary(etas)`` and ``(summary, d r / d eta)`` over a leading axis.
 
     The hop is simulated with RK4 substeps ``h`` and the controller at ``period`` (10 kHz by
@@ -85,25 +85,58 @@ def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balan
 
     ``r = (hop length, landing capture error xi)`` (:func:`jaxbal.hopsim.landing_capture_error`);
     its 2 x 4 Jacobian per launch state comes from ``jax.jacfwd`` (four tangents ride along one
-    hop: forward mode is the cheap direction for four parameters).
+    hop: forward mode is the cheap direction for four parameters). Both residuals are recorded
+    at touch-down, so with ``jac_horizon`` (s after the launch) the tangents ride only along
+    the launch and that much of the rest, and the same run then goes on without them
+    (:func:`jaxbal.hopsim.continue_hop`) to the end of the hop of ``summary`` (whether the robot
+    rebalanced); a hop not down within the horizon gets a NaN Jacobian (the search then treats
+    it as not worth refining). ``jac_horizon=None``: tangents along the whole hop. The two give
+    the same Jacobian and summary (tests/test_hopper_search.py); the horizon saves about a
+    third of the wall time of a hop with tangents.
     """
+    if launch_duration is None and jac_horizon is not None:
+        raise ValueError("jac_horizon needs a fixed launch_duration (the launch's end is where "
+                         "the tangent run is cut); pass jac_horizon=None")
+    save_every = int(round(0.05 / period))
+    n_total = int(round((3.0 + t_after) / period)) // save_every * save_every
+    if jac_horizon is not None:
+        # the tangent run ends on a saved sample (simulate_hop trims to whole save intervals)
+        n_short = int(round((launch_duration + jac_horizon) / period)) // save_every * save_every
+        if not launch_duration < n_short * period < n_total * period:
+            raise ValueError(f"jac_horizon = {jac_horizon} s must lie inside "
+                             f"[{save_every * period:g}, {3.0 + t_after - launch_duration:g}) s, "
+                             "the time after the launch")
+
+    def run_of(eta, max_launch, t_sim):
+        s = default_settings(eta_d=eta, hop_length=hop_length, pole_balance=pole_balance)
+        return simulate_hop(params, s, h=h, period=period, t_after=t_sim, max_launch=max_launch,
+                            save_every=save_every, checkpoint=False,
+                            launch_duration=launch_duration)
 
     def one(eta):
-        s = default_settings(eta_d=eta, hop_length=hop_length, pole_balance=pole_balance)
-        run = simulate_hop(params, s, h=h, period=period, t_after=t_after,
-                           save_every=int(round(0.05 / period)), checkpoint=False,
-                           launch_duration=launch_duration)
-        return hop_summary(params, run)
+        return hop_summary(params, run_of(eta, 3.0, t_after))
 
     batch = jax.jit(jax.vmap(one))
 
-    def with_jac(eta):
-        def f(e):
-            s = one(e)
-            return jnp.stack([s["hop_length_m"], s["landing_capture_error_m"]]), s
+    def residuals(e, max_launch, t_sim):
+        run = run_of(e, max_launch, t_sim)
+        s = hop_summary(params, run)
+        return jnp.stack([s["hop_length_m"], s["landing_capture_error_m"]]), (run, s)
 
-        jac, summ = jax.jacfwd(f, has_aux=True)(eta)
-        return summ, jac
+    def with_jac(eta):
+        if jac_horizon is None:
+            jac, (_, summ) = jax.jacfwd(lambda e: residuals(e, 3.0, t_after), has_aux=True)(eta)
+            return summ, jac
+        # both residuals are fixed at touch-down: the tangents ride along the hop up to
+        # ``jac_horizon`` seconds after the launch only, and the same run then goes on
+        # without them to the end of the horizon of ``one`` (for "rebalanced")
+        jac, (run, short) = jax.jacfwd(
+            lambda e: residuals(e, launch_duration, jac_horizon), has_aux=True)(eta)
+        rest = (n_total - n_short) * period
+        summ = hop_summary(params, continue_hop(params, run, rest, h=h, period=period,
+                                                save_every=save_every))
+        late = ~short["landed"]  # not down within the horizon: no derivative
+        return summ, jnp.where(late, jnp.nan, jac)
 
     return batch, jax.jit(jax.vmap(with_jac))
 

@@ -2,7 +2,10 @@
 
 Times, separately for compilation and for the run (median of ``--repeats`` calls, one process):
 the forward hop (hop length), its forward-mode Jacobian with respect to eta^d (``jax.jacfwd``,
-four tangents), and reverse mode (``jax.grad`` with ``jax.checkpoint`` on each saved segment).
+four tangents), reverse mode (``jax.grad`` with ``jax.checkpoint`` on each saved segment), and
+what the launch search calls per hop (:func:`jaxbal.optimise.launch.make_hop_fn`: the whole
+hop's summary plus the Jacobian of hop length and capture error, with the tangents riding only
+up to 1 s after the launch; batch of one).
 
 Usage: ``python benchmarks/hop_gradient.py --json out/bench_hop_gradient.json``
 """
@@ -22,6 +25,7 @@ import jax.numpy as jnp
 
 import jaxbal  # noqa: F401
 from jaxbal.hopsim import default_settings, hop_summary, simulate_hop
+from jaxbal.optimise.launch import make_hop_fn
 from jaxbal.robots import hopper2d as hop
 
 ETA = jnp.array([2.01982666, -1.37194513, -4.56370544, 7.64782457])
@@ -40,10 +44,12 @@ def main(argv=None) -> int:
                            checkpoint=checkpoint, launch_duration=1.6)
         return hop_summary(P, run)["hop_length_m"]
 
+    _, search_jac = make_hop_fn(P, h=sim["h"], period=sim["period"], launch_duration=1.6)
     fns = {
         "forward": jax.jit(lambda e: hop_length(e, False)),
         "jacfwd": jax.jit(jax.jacfwd(lambda e: hop_length(e, False))),
         "grad_checkpointed": jax.jit(jax.grad(lambda e: hop_length(e, True))),
+        "search_jacobian": jax.jit(lambda e: search_jac(e[None])),
     }
     res = {}
     for name, fn in fns.items():
@@ -61,6 +67,7 @@ def main(argv=None) -> int:
     fwd = res["forward"]["run_median_s"]
     res["ratio_jacfwd_over_forward"] = res["jacfwd"]["run_median_s"] / fwd
     res["ratio_grad_over_forward"] = res["grad_checkpointed"]["run_median_s"] / fwd
+    res["ratio_search_jacobian_over_forward"] = res["search_jacobian"]["run_median_s"] / fwd
     res["setup"] = {"h_s": sim["h"], "period_s": sim["period"], "horizon_s": 5.0,
                     "rk4_steps": int(round(5.0 / sim["h"])), "precision": "float64"}
     res["machine"] = {"platform": platform.platform(), "cpu_count": os.cpu_count(),
@@ -69,7 +76,8 @@ def main(argv=None) -> int:
     with open(args.json, "w") as fh:
         json.dump(res, fh, indent=2)
     print(f"gradient / forward: jacfwd x{res['ratio_jacfwd_over_forward']:.2f}, "
-          f"reverse x{res['ratio_grad_over_forward']:.2f}")
+          f"reverse x{res['ratio_grad_over_forward']:.2f}, search Jacobian "
+          f"x{res['ratio_search_jacobian_over_forward']:.2f}")
     return 0
 
 

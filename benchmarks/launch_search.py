@@ -5,7 +5,7 @@ and the trial-and-error baseline (random sampling of eta^d in a box twice the si
 thesis's range) race to a launch state whose hop lands within 1 mm of the target and rebalances.
 Reported: simulated hops and wall time to success for each, their medians over the seeds, and the
 ratio. Every simulated hop counts, forward or with tangents (a Gauss–Newton hop-gradient costs
-about four forward hops of wall time at 10 kHz; the wall times show that).
+two to four forward hops of wall time at 10 kHz; the wall times show that).
 
 Usage: ``python benchmarks/launch_search.py --json out/bench_launch.json [--seeds 5]``
 

@@ -14,8 +14,8 @@ launch state:
   the band the step spends all its freedom on the hop length.
 
 Each iteration simulates every launch state of the batch once with four forward-mode tangents
-(``jax.jacfwd`` inside ``jax.vmap``: forward mode is the cheap direction for four parameters)
-and moves each by the minimum-norm Gauss–Newton step, inside a trust region, backing off when a
+(``jax.jacfwd`` inside ``jax.vmap``: forward mode is the cheap direction for four parameters;
+the tangents ride only up to the touch-down horizon, :func:`make_hop_fn`) and moves each by the minimum-norm Gauss–Newton step, inside a trust region, backing off when a
 step leaves the region where the hop is worth refining and starting afresh when a chain stalls
 on a plateau of the hop length.
 
@@ -256,7 +256,7 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
     The torque limit is enforced by saturation inside the simulation and the loss of contact
     in the crouch is reported (``contact_lost_in_launch_s``); neither enters the step.
     Every simulated hop counts in ``hops_simulated`` (a hop with tangents counts as one hop;
-    its wall-time cost, about 2.4 forward hops, shows in ``wall_time_s``).
+    its wall-time cost, about two to three forward hops, shows in ``wall_time_s``).
     """
     rng = np.random.default_rng(seed)
     lo, hi = THESIS_BOX

@@ -61,6 +61,9 @@ def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=1e-4, 
     built, and unused, so that both variants share one code path.)
     """
     n_sub = int(round(period / h))
+    if launch_duration is not None and not 0 < launch_duration <= max_launch:
+        raise ValueError(f"launch_duration = {launch_duration} s must lie in (0, max_launch = "
+                         f"{max_launch}] s")
     if t_balance is None:
         # the reversed balancing run is used up to the launch's duration (and checked for being
         # upright there), or, with the data-dependent cut, until it stays upright

@@ -195,3 +195,6 @@ def test_short_tangent_run_and_short_reference_give_the_full_hops_jacobian_and_s
     assert bool(jnp.all(jnp.isnan(J_early)))
     with pytest.raises(ValueError, match="jac_horizon"):
         make_hop_fn(P, jac_horizon=5.0, **kw)
+    # a launch longer than the simulated launch window is refused, not cut silently
+    with pytest.raises(ValueError, match="launch_duration"):
+        simulate_hop(P, default_settings(), h=period, period=period, launch_duration=3.5)

@@ -91,8 +91,8 @@ def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balan
     (:func:`jaxbal.hopsim.continue_hop`) to the end of the hop of ``summary`` (whether the robot
     rebalanced); a hop not down within the horizon gets a NaN Jacobian (the search then treats
     it as not worth refining). ``jac_horizon=None``: tangents along the whole hop. The two give
-    the same Jacobian and summary (tests/test_hopper_search.py); the horizon saves about a
-    third of the wall time of a hop with tangents.
+    the same Jacobian and summary (tests/test_hopper_search.py); the horizon saves about 40 % of
+    the wall time of a hop with tangents (2.8 -> 1.7 forward hops, h = 1e-4 s).
     """
     if launch_duration is None and jac_horizon is not None:
         raise ValueError("jac_horizon needs a fixed launch_duration (the launch's end is where "

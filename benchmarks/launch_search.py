@@ -97,6 +97,24 @@ def hop_map(params, args) -> int:
     return 0
 
 
+def median_ratio_ci(gradient_hops, trial_hops, *, n_boot: int = 20000, seed: int = 0,
+                    level: float = 0.95):
+    """Percentile-bootstrap interval of median(trial) / median(gradient) over the seeds.
+
+    The two samples are resampled independently (the searches of one seed share nothing but
+    the seed number). With 20 seeds of heavy-tailed counts the interval is wide; it says how
+    well a run of this benchmark pins down the ratio, e.g. against a target of 10.
+    """
+    import numpy as np
+
+    g, t = np.asarray(gradient_hops, float), np.asarray(trial_hops, float)
+    rng = np.random.default_rng(seed)
+    gm = np.median(rng.choice(g, (n_boot, g.size)), axis=1)
+    tm = np.median(rng.choice(t, (n_boot, t.size)), axis=1)
+    lo, hi = np.percentile(tm / gm, [50 * (1 - level), 50 * (1 + level)])
+    return float(lo), float(hi)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--json", required=True)
@@ -143,6 +161,7 @@ def main(argv=None) -> int:
         "gradient_hops": gh, "trial_hops": rh,
         "gradient_hops_median": statistics.median(gh), "trial_hops_median": statistics.median(rh),
         "hops_ratio_trial_over_gradient": statistics.median(rh) / statistics.median(gh),
+        "hops_ratio_bootstrap_95ci": median_ratio_ci(gh, rh),
         "gradient_wall_median_s": statistics.median(gw), "trial_wall_median_s": statistics.median(rw),
         "wall_ratio_trial_over_gradient": statistics.median(rw) / statistics.median(gw),
         "runs": rows, "precision": "float64",
@@ -151,7 +170,9 @@ def main(argv=None) -> int:
     with open(args.json, "w") as fh:
         json.dump(out, fh, indent=2)
     print(f"median hops: gradient {out['gradient_hops_median']}, trial and error "
-          f"{out['trial_hops_median']} (x{out['hops_ratio_trial_over_gradient']:.1f}); median wall "
+          f"{out['trial_hops_median']} (x{out['hops_ratio_trial_over_gradient']:.1f}, bootstrap "
+          f"95 % interval {out['hops_ratio_bootstrap_95ci'][0]:.1f}"
+          f"-{out['hops_ratio_bootstrap_95ci'][1]:.1f}); median wall "
           f"{out['gradient_wall_median_s']:.0f} s vs {out['trial_wall_median_s']:.0f} s")
     return 0
 

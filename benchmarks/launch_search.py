@@ -7,7 +7,8 @@ Reported: simulated hops and wall time to success for each, their medians over t
 ratio. Every simulated hop counts, forward or with tangents (a Gauss–Newton hop-gradient costs
 two to four forward hops of wall time at 10 kHz; the wall times show that).
 
-Usage: ``python benchmarks/launch_search.py --json out/bench_launch.json [--seeds 5]``
+Usage: ``python benchmarks/launch_search.py --json out/bench_launch.json [--seeds 5]
+[--first-seed 0]``
 
 ``--map N`` instead draws the batched map: hop length and success over an N x N grid of
 (q1, dq2) around a launch state (the other two components fixed), N^2 hops in one vmapped,
@@ -119,6 +120,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--json", required=True)
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="seeds first-seed ... first-seed + seeds - 1 (to extend a run)")
     ap.add_argument("--target", type=float, default=0.5)
     ap.add_argument("--tol", type=float, default=1e-3)
     ap.add_argument("--starts", type=int, default=1,
@@ -141,7 +144,10 @@ def main(argv=None) -> int:
     jac_fn(jnp.asarray(sample_box(np.random.default_rng(99), args.starts)))
     compile_s = time.perf_counter() - t0
     rows = []
-    for seed in range(args.seeds):
+    if args.seeds < 1 or args.first_seed < 0:
+        ap.error(f"--seeds must be >= 1 and --first-seed >= 0 (got {args.seeds}, "
+                 f"{args.first_seed})")
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
         g = search_launch(jac_fn, args.target, tol=args.tol, seed=seed,
                           starts=args.starts, progress=False)
         r = random_search(batch_fn, args.target, tol=args.tol, seed=1000 + seed, batch=args.batch)

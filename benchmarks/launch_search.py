@@ -39,8 +39,8 @@ def hop_map(params, args) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    # a 0.5 m launch state of the race (seed 6), inside the thesis's range
-    base = np.array([2.03815812, -1.48052592, -4.46117875, 7.36506641])
+    # a 0.5 m launch state of the race (seed 24), inside the thesis's range
+    base = np.array([2.01503881, -1.4686716, -4.36683942, 7.4897698])
     n = args.map
     q1 = np.linspace(1.95, 2.10, n)
     dq2 = np.linspace(6.9, 8.1, n)

@@ -272,6 +272,7 @@ def hop_figures(out):
     _animate(out, body, t, q, fy, fx)
     _thesis_eta_sweep(out, P, sim, THESIS_ETA, DUR, save)
     _launch_duration_sweep(P, sim, THESIS_ETA, L_H, DUR, save)
+    _launch_pole_sweep(P, sim, THESIS_ETA, L_H, DUR, save)
     return record
 
 
@@ -329,6 +330,56 @@ def _launch_duration_sweep(P, sim, eta, lh, dur, save):
          notes=f"The hop of hop.json uses {dur:g} s (grey line): with it the launch loses "
                "contact at the time the thesis describes (about 1.1 s); longer launches lose it "
                "later. Hollow markers: the robot falls after landing.")
+
+
+def _launch_pole_sweep(P, sim, eta, lh, dur, save):
+    """The thesis's launch state against the pole of the launch tracking law (4.9) (the thesis
+    gives no gains for chapter 4; the default, 20, was chosen over 128 launch states of the
+    thesis's range, docs/hopper.md)."""
+    from jaxbal.hopsim import default_settings, hop_summary, simulate_hop
+
+    poles = np.array([7.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0, 24.0, 28.0])
+    p_default = float(default_settings().pole_track)
+
+    def one(e, p):
+        s = default_settings(eta_d=e, hop_length=lh, pole_balance=5.0, pole_track=p)
+        return hop_summary(P, simulate_hop(P, s, h=sim["h"], period=sim["period"],
+                                           save_every=50, checkpoint=False,
+                                           launch_duration=dur))
+
+    f = jax.jit(one)
+    rows = [_np(f(jnp.asarray(eta), p)) for p in poles]
+    hop_m = np.array([float(r["hop_length_m"]) for r in rows])
+    xi = np.array([float(r["landing_capture_error_m"]) for r in rows])
+    ok = np.array([bool(r["rebalanced"]) for r in rows])
+    tep = np.array([float(r["tep_min"]) for r in rows])
+    lost = np.array([float(r["contact_lost_in_launch_s"]) for r in rows])
+    fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    a1.plot(poles, hop_m, "-", color="C0", lw=0.8)
+    a1.scatter(poles[ok], hop_m[ok], color="C0", label="rebalances")
+    a1.scatter(poles[~ok], hop_m[~ok], facecolors="none", edgecolors="C0", label="falls")
+    a1.axhline(lh, color="k", ls="--", lw=0.8)
+    a1.set_ylabel("hop length (m)")
+    a1.legend(fontsize=8)
+    a2.plot(poles, xi, "o-", ms=4)
+    a2.axhspan(-0.06, 0.04, color="g", alpha=0.12, label="rebalancing band (measured)")
+    a2.set_ylabel("capture error $\\xi$ (m)")
+    a2.legend(fontsize=8)
+    a3.plot(poles, tep, "o-", ms=4, label="launch error TEP (min over the launch)")
+    a3.plot(poles, lost, "s-", ms=4, label="contact lost in the crouch (s)")
+    a3.set_xlabel("pole p of the launch tracking gains s (s + p)$^3$")
+    a3.legend(fontsize=8)
+    for a in (a1, a2, a3):
+        a.grid(alpha=0.3)
+        a.axvline(p_default, color="grey", lw=0.8)
+    a1.set_title(f"Thesis launch state {list(eta)}, $L_H$ = {lh} m: launch tracking pole",
+                 fontsize=10)
+    save("launch_pole", "Thesis launch state: hop and rebalancing vs launch tracking pole", fig,
+         {"poles": poles, "hop_length_m": hop_m, "capture_error_m": xi, "rebalanced": ok,
+          "tep_min": tep, "contact_lost_in_launch_s": lost, "default_pole": p_default},
+         notes=f"The default pole {p_default:g} (grey line) was chosen by the median TEP and the "
+               "rebalancing fraction over 128 launch states of the thesis's range, not at this "
+               "state (docs/hopper.md). Hollow markers: the robot falls after landing.")
 
 
 def _thesis_eta_sweep(out, P, sim, eta, dur, save):

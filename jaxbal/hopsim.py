@@ -32,13 +32,32 @@ class HopRun(NamedTuple):
     settings: hc.HopSettings
 
 
-def default_settings(eta_d=THESIS_ETA, hop_length=0.5, pole_track=7.0, pole_balance=7.0,
-                     pole_reference=5.0):
+def default_settings(eta_d=THESIS_ETA, hop_length=0.5, pole_track=20.0, pole_balance=7.0,
+                     pole_reference=5.0, pole_flight=7.0):
+    """Reference parameters of a hop (:class:`jaxbal.control.hopping.HopSettings`).
+
+    Poles p of the gains s (s + p)^3 (the thesis gives none for chapter 4):
+
+    * ``pole_track`` = 20: the launch's tracking law (4.9). Chosen over 128 random launch
+      states in the thesis's range (§4.2.2; L_H = 0.5 m, h = 1e-4 s): p = 7, 12, 14, 16, 18, 20,
+      22, 24, 28 give median launch errors TEP (§4.2.2) of 0.33, 0.23, 0.22, 0.20, 0.195, 0.194,
+      0.196, 0.195, 0.204 and 40, 53, 54, 56, 56, 58, 55, 53, 50 rebalancing hops; 20 is best by
+      both (docs/hopper.md). Stiffer tracking keeps the launch closer to its reference through
+      the loss of contact in the crouch.
+    * ``pole_flight`` = 7: the flight law (4.13).
+    * ``pole_balance``: the landing's balance law (3.11); ``pole_reference``: the balancing run
+      that makes the launch reference (§4.2.2).
+    """
     f = jnp.result_type(float)
+    for name, v in (("pole_track", pole_track), ("pole_balance", pole_balance),
+                    ("pole_reference", pole_reference), ("pole_flight", pole_flight)):
+        if isinstance(v, (int, float)) and not v > 0:
+            raise ValueError(f"{name} = {v} must be a positive pole (gains s (s + p)^3)")
     return hc.HopSettings(eta_d=jnp.asarray(eta_d, f), hop_length=jnp.asarray(hop_length, f),
                           pole_track=jnp.asarray(pole_track, f),
                           pole_balance=jnp.asarray(pole_balance, f),
-                          pole_reference=jnp.asarray(pole_reference, f))
+                          pole_reference=jnp.asarray(pole_reference, f),
+                          pole_flight=jnp.asarray(pole_flight, f))
 
 
 def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=1e-4, period=1e-4,

@@ -9,9 +9,9 @@ from jaxbal.hopsim import default_settings, hop_summary, simulate_hop
 from jaxbal.robots import hopper2d as hop
 
 P, SIM = hop.load_params()
-# a launch state found by the 0.5 m launch search (benchmarks/launch_search.py, seed 6; an input,
-# not a tolerance)
-ETA = jnp.array([2.03815812, -1.48052592, -4.46117875, 7.36506641])
+# a launch state found by the 0.5 m launch search (benchmarks/launch_search.py, seed 24, inside
+# the thesis's range; an input, not a tolerance)
+ETA = jnp.array([2.01503881, -1.4686716, -4.36683942, 7.4897698])
 
 
 def _summary(eta, h=1e-4):
@@ -38,6 +38,25 @@ def test_hop_lands_near_target_and_rebalances(good):
     assert abs(qf[2] - np.pi / 2) < np.deg2rad(1) and abs(qf[3]) < np.deg2rad(1)
     # slip is small compared with the hop (the thesis: a little slipping at launch and landing)
     assert abs(float(good["total_slip_m"])) < 0.05
+
+
+def test_thesis_launch_state_hops_half_a_metre_and_rebalances():
+    """The thesis's hop (§4.2, eta^d = (2.04, -1.45, -4.4, 7.5), L_H = 0.5 m) lands near 0.5 m and
+    rebalances with the default launch tracking (pole 20); with the softer pole 7 the launch ends
+    further from eta^d (larger TEP, §4.2.2) and the robot lands with its capture point further
+    behind the foot."""
+    from jaxbal.hopsim import THESIS_ETA
+
+    f = jax.jit(lambda e, p: hop_summary(P, simulate_hop(
+        P, default_settings(eta_d=e, hop_length=0.5, pole_balance=5.0, pole_track=p), h=1e-4,
+        save_every=50, checkpoint=False, launch_duration=1.6)))
+    s = jax.tree_util.tree_map(np.asarray, f(jnp.asarray(THESIS_ETA), 20.0))
+    assert bool(s["rebalanced"]) and not bool(s["diverged"])
+    assert abs(float(s["hop_length_m"]) - 0.5) < 5e-3
+    assert -0.06 < float(s["landing_capture_error_m"]) < 0.04
+    soft = jax.tree_util.tree_map(np.asarray, f(jnp.asarray(THESIS_ETA), 7.0))
+    assert float(soft["tep_min"]) > float(s["tep_min"]) + 0.05
+    assert float(soft["landing_capture_error_m"]) < float(s["landing_capture_error_m"]) - 0.02
 
 
 def test_max_torque_is_over_every_tick_not_the_saved_samples(good):
@@ -72,7 +91,7 @@ def test_hop_length_gradient_matches_central_differences():
 HALF = np.array([0.07, 0.1, 0.3, 0.6])  # half-widths of twice the thesis's box (the search's units)
 
 
-def _jac_and_differences(params, delta):
+def _jac_and_differences(params, delta, eta=ETA):
     """d(hop, xi)/d eta (per half-width) by jacfwd and by central differences of ``delta``."""
 
     def r(e):
@@ -81,8 +100,9 @@ def _jac_and_differences(params, delta):
                                                checkpoint=False, launch_duration=1.6))
         return jnp.stack([out["hop_length_m"], out["landing_capture_error_m"]])
 
-    jac = np.asarray(jax.jit(jax.jacfwd(r))(ETA)) * HALF
-    E = np.tile(np.asarray(ETA), (8, 1))
+    eta = jnp.asarray(eta)
+    jac = np.asarray(jax.jit(jax.jacfwd(r))(eta)) * HALF
+    E = np.tile(np.asarray(eta), (8, 1))
     for k in range(4):
         E[2 * k, k] += delta * HALF[k]
         E[2 * k + 1, k] -= delta * HALF[k]
@@ -96,21 +116,26 @@ def _agreement(a, b):
 
 
 COS_MIN, RATIO = 0.99, (0.85, 1.2)  # agreement: direction cosine, |jacfwd| / |differences|
+# another launch state of the 0.5 m race (seed 39), where the exact contact laws' derivative
+# points the wrong way at the search's scale (an input, not a tolerance)
+ETA_39 = np.array([2.0435826, -1.40538662, -4.35517516, 7.26018667])
 
 
 def test_gradient_is_the_slope_at_the_search_scale_only_with_the_onset_regularisation():
     """At the scale the search steps on (1e-2 of the box half-widths) the derivative of (hop
     length, xi) agrees with central differences in direction and size with the configured
-    touch-down regularisation (``onset`` = 0.1 mm, ``root_eps`` = 0.01 mm); with the thesis's
-    laws exactly (both 0) the fine staircase and square-root cusps that the fixed-step
-    integrator leaves at every impact make the exact derivative miss the slope."""
-    jac, fd = _jac_and_differences(P, 1e-2)
-    for row in range(2):
-        cos, ratio = _agreement(jac[row], fd[row])
-        assert cos > COS_MIN and RATIO[0] < ratio < RATIO[1], (row, cos, ratio, jac, fd)
+    touch-down regularisation (``onset`` = 0.1 mm, ``root_eps`` = 0.01 mm), at two launch
+    states; with the thesis's laws exactly (both 0) the fine staircase and square-root cusps that
+    the fixed-step integrator leaves at every impact make the exact derivative miss the slope
+    (at ETA_39; at some states, ETA among them, the exact laws happen to agree too)."""
+    for eta in (ETA, ETA_39):
+        jac, fd = _jac_and_differences(P, 1e-2, eta)
+        for row in range(2):
+            cos, ratio = _agreement(jac[row], fd[row])
+            assert cos > COS_MIN and RATIO[0] < ratio < RATIO[1], (eta, row, cos, ratio)
     assert float(P.contact.onset) > 0 and float(P.contact.root_eps) > 0
     P0 = P._replace(contact=P.contact._replace(onset=0.0, root_eps=0.0))
-    jac0, fd0 = _jac_and_differences(P0, 1e-2)
+    jac0, fd0 = _jac_and_differences(P0, 1e-2, ETA_39)
     bad = [_agreement(jac0[row], fd0[row]) for row in range(2)]
     assert any(c < COS_MIN or not RATIO[0] < q < RATIO[1] for c, q in bad), (bad, jac0, fd0)
 
@@ -129,3 +154,6 @@ def test_cli_rejects_unreachable_hop_length(capsys, tmp_path):
 
     assert main(["optimise-launch", "--hop-length", "5", "--out", str(tmp_path)]) == 2
     assert "outside the range this robot can hop" in capsys.readouterr().err
+    assert main(["optimise-launch", "--hop-length", "0.5", "--launch-pole", "-3", "--out",
+                 str(tmp_path)]) == 2
+    assert "--launch-pole must be positive, got -3" in capsys.readouterr().err

@@ -10,6 +10,7 @@ def _optimise_launch(args) -> int:
     import numpy as np
 
     import jaxbal  # noqa: F401
+    from jaxbal.hopsim import default_settings
     from jaxbal.optimise.launch import make_hop_fn, search_launch, to_json
     from jaxbal.robots import hopper2d as hop
 
@@ -22,8 +23,10 @@ def _optimise_launch(args) -> int:
         raise ValueError(f"--box-scale must be positive, got {args.box_scale}")
     if args.tol <= 0:
         raise ValueError(f"--tol must be positive, got {args.tol}")
+    if args.launch_pole is not None and not args.launch_pole > 0:
+        raise ValueError(f"--launch-pole must be positive, got {args.launch_pole}")
     params, _ = hop.load_params(args.config)
-    _, jac_fn = make_hop_fn(params, hop_length=args.hop_length)
+    _, jac_fn = make_hop_fn(params, hop_length=args.hop_length, pole_track=args.launch_pole)
     res = search_launch(jac_fn, args.hop_length, tol=args.tol, seed=args.seed,
                         starts=args.starts, max_rounds=args.rounds, scale=args.box_scale,
                         progress=True)
@@ -31,6 +34,8 @@ def _optimise_launch(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     rec = to_json(res)
     rec["hop_length_target_m"] = args.hop_length
+    rec["launch_pole"] = args.launch_pole if args.launch_pole is not None else float(
+        default_settings().pole_track)
     (out / "launch.json").write_text(json.dumps(rec, indent=2))
     import matplotlib
 
@@ -78,5 +83,7 @@ def register(sub) -> None:
     p.add_argument("--rounds", type=int, default=8, help="iterations before giving up")
     p.add_argument("--box-scale", type=float, default=2.0,
                    help="size of the screening box relative to the thesis's range (default 2)")
+    p.add_argument("--launch-pole", type=float, default=None,
+                   help="pole p of the launch tracking gains s (s + p)^3 (default 20)")
     p.add_argument("--config", default="hopper2d", help="hopper parameter file")
     p.set_defaults(func=_optimise_launch)

@@ -153,9 +153,10 @@ class HopSettings(NamedTuple):
 
     eta_d: jax.Array           # launch state (q1, q2, dq1, dq2)
     hop_length: jax.Array      # L_H of (4.11), m
-    pole_track: jax.Array      # p of the tracking gains (launch and flight)
+    pole_track: jax.Array      # p of the launch tracking gains (4.9)
     pole_balance: jax.Array    # p of the balance law (3.11) after landing
     pole_reference: jax.Array  # p of the balancing run that makes the launch reference
+    pole_flight: jax.Array     # p of the flight law (4.13)
 
 
 class HopPhase(NamedTuple):
@@ -277,7 +278,7 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
                                  jnp.where(jnp.isfinite(c.T_H), c.T_H, 1.0))
         XG, dXG = hop.com(body, x.q)[0], vG[0]
         fl_gains = tracking_gains(body, jnp.where(jnp.isfinite(c.launch_q2), c.launch_q2, 0.0),
-                                  settings.pole_track)
+                                  settings.pole_flight)
         tau_flight = tracking_torque(body, fl_gains, x, XG - (c.x_switch + x_d), dXG - dx_d,
                                      0.0, use_momentum=False)
         s_bal = b2d.State(q=x.q[2:], dq=x.dq[2:])

@@ -77,7 +77,8 @@ def sample_box(rng: np.random.Generator, n: int, scale: float = 2.0) -> np.ndarr
 
 def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balance: float = 5.0,
                 launch_duration: float = 1.6, h: float = 1e-4, t_after: float = 2.0,
-                period: float = 1e-4, jac_horizon: float | None = 1.0):
+                period: float = 1e-4, jac_horizon: float | None = 1.0,
+                pole_track: float | None = None):
     """Jitted, batched ``summary(etas)`` and ``(summary, d r / d eta)`` over a leading axis.
 
     The hop is simulated with RK4 substeps ``h`` and the controller at ``period`` (10 kHz by
@@ -93,10 +94,16 @@ def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balan
     it as not worth refining). ``jac_horizon=None``: tangents along the whole hop. The two give
     the same Jacobian and summary (tests/test_hopper_search.py); the horizon saves about 40 % of
     the wall time of a hop with tangents (2.8 -> 1.7 forward hops, h = 1e-4 s).
+
+    ``pole_track``: pole of the launch tracking law (4.9); None keeps the default of
+    :func:`jaxbal.hopsim.default_settings` (20).
     """
     if launch_duration is None and jac_horizon is not None:
         raise ValueError("jac_horizon needs a fixed launch_duration (the launch's end is where "
                          "the tangent run is cut); pass jac_horizon=None")
+    if pole_track is not None and not pole_track > 0:
+        raise ValueError(f"pole_track = {pole_track} must be a positive pole")
+    pole_kw = {} if pole_track is None else {"pole_track": float(pole_track)}
     save_every = int(round(0.05 / period))
     n_total = int(round((3.0 + t_after) / period)) // save_every * save_every
     if jac_horizon is not None:
@@ -108,7 +115,8 @@ def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balan
                              "the time after the launch")
 
     def run_of(eta, max_launch, t_sim):
-        s = default_settings(eta_d=eta, hop_length=hop_length, pole_balance=pole_balance)
+        s = default_settings(eta_d=eta, hop_length=hop_length, pole_balance=pole_balance,
+                             **pole_kw)
         return simulate_hop(params, s, h=h, period=period, t_after=t_sim, max_launch=max_launch,
                             save_every=save_every, checkpoint=False,
                             launch_duration=launch_duration)

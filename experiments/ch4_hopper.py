@@ -276,6 +276,32 @@ def hop_figures(out):
     return record
 
 
+def _outcomes(rows):
+    """(hop length, capture error, rebalanced, TEP, contact lost) arrays of hop summaries."""
+    keys = ("hop_length_m", "landing_capture_error_m", "rebalanced", "tep_min",
+            "contact_lost_in_launch_s")
+    out = [np.array([r[k] for r in rows], dtype=float) for k in keys]
+    out[2] = out[2].astype(bool)
+    return tuple(out)
+
+
+def _outcome_axes(x, hop_m, xi, ok, lh):
+    """Three stacked panels; the top two show hop length (filled: rebalances) and xi vs x."""
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    a1, a2, _ = axes
+    a1.plot(x, hop_m, "-", color="C0", lw=0.8)
+    a1.scatter(x[ok], hop_m[ok], color="C0", label="rebalances")
+    a1.scatter(x[~ok], hop_m[~ok], facecolors="none", edgecolors="C0", label="falls")
+    a1.axhline(lh, color="k", ls="--", lw=0.8)
+    a1.set_ylabel("hop length (m)")
+    a1.legend(fontsize=8)
+    a2.plot(x, xi, "o-", ms=4)
+    a2.axhspan(-0.06, 0.04, color="g", alpha=0.12, label="rebalancing band (measured)")
+    a2.set_ylabel("capture error $\\xi$ (m)")
+    a2.legend(fontsize=8)
+    return fig, axes
+
+
 def _launch_duration_sweep(P, sim, eta, lh, dur, save):
     """The thesis's launch state against the launch duration (how much of the time-reversed
     balancing run is kept as the launch reference; §4.2.2 cuts off its near-upright start
@@ -295,24 +321,10 @@ def _launch_duration_sweep(P, sim, eta, lh, dur, save):
 
         summ, t_off = jax.jit(one)(jnp.asarray(eta))
         rows.append((_np(summ), float(t_off)))
-    hop_m = np.array([float(r[0]["hop_length_m"]) for r in rows])
-    xi = np.array([float(r[0]["landing_capture_error_m"]) for r in rows])
-    ok = np.array([bool(r[0]["rebalanced"]) for r in rows])
-    tep = np.array([float(r[0]["tep_min"]) for r in rows])
-    lost = np.array([float(r[0]["contact_lost_in_launch_s"]) for r in rows])
+    hop_m, xi, ok, tep, lost = _outcomes([r[0] for r in rows])
     t_off = np.array([r[1] for r in rows])
     D = np.array(durations)
-    fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
-    a1.plot(D, hop_m, "-", color="C0", lw=0.8)
-    a1.scatter(D[ok], hop_m[ok], color="C0", label="rebalances")
-    a1.scatter(D[~ok], hop_m[~ok], facecolors="none", edgecolors="C0", label="falls")
-    a1.axhline(lh, color="k", ls="--", lw=0.8)
-    a1.set_ylabel("hop length (m)")
-    a1.legend(fontsize=8)
-    a2.plot(D, xi, "o-", ms=4)
-    a2.axhspan(-0.06, 0.04, color="g", alpha=0.12, label="rebalancing band (measured)")
-    a2.set_ylabel("capture error $\\xi$ (m)")
-    a2.legend(fontsize=8)
+    fig, (a1, a2, a3) = _outcome_axes(D, hop_m, xi, ok, lh)
     a3.plot(D, t_off, "o-", ms=4, label="our launch: contact first lost")
     a3.axhline(1.1, color="k", ls="--", lw=0.8, label="thesis (§4.2.2): about 1.1 s")
     a3.set_ylabel("time (s)")
@@ -349,22 +361,8 @@ def _launch_pole_sweep(P, sim, eta, lh, dur, save):
 
     f = jax.jit(one)
     rows = [_np(f(jnp.asarray(eta), p)) for p in poles]
-    hop_m = np.array([float(r["hop_length_m"]) for r in rows])
-    xi = np.array([float(r["landing_capture_error_m"]) for r in rows])
-    ok = np.array([bool(r["rebalanced"]) for r in rows])
-    tep = np.array([float(r["tep_min"]) for r in rows])
-    lost = np.array([float(r["contact_lost_in_launch_s"]) for r in rows])
-    fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
-    a1.plot(poles, hop_m, "-", color="C0", lw=0.8)
-    a1.scatter(poles[ok], hop_m[ok], color="C0", label="rebalances")
-    a1.scatter(poles[~ok], hop_m[~ok], facecolors="none", edgecolors="C0", label="falls")
-    a1.axhline(lh, color="k", ls="--", lw=0.8)
-    a1.set_ylabel("hop length (m)")
-    a1.legend(fontsize=8)
-    a2.plot(poles, xi, "o-", ms=4)
-    a2.axhspan(-0.06, 0.04, color="g", alpha=0.12, label="rebalancing band (measured)")
-    a2.set_ylabel("capture error $\\xi$ (m)")
-    a2.legend(fontsize=8)
+    hop_m, xi, ok, tep, lost = _outcomes(rows)
+    fig, (a1, a2, a3) = _outcome_axes(poles, hop_m, xi, ok, lh)
     a3.plot(poles, tep, "o-", ms=4, label="launch error TEP (min over the launch)")
     a3.plot(poles, lost, "s-", ms=4, label="contact lost in the crouch (s)")
     a3.set_xlabel("pole p of the launch tracking gains s (s + p)$^3$")

@@ -99,10 +99,17 @@ def fig_sort_key(fig_id: str):
 
 
 def _fmt(v: Any) -> str:
+    """A metric for the report: floats to 4 significant digits; lists of up to 16 entries in
+    full, longer ones as their first 6 and last 2 entries and their length (the record's JSON
+    keeps every value)."""
     if isinstance(v, float):
         return f"{v:.4g}"
-    if isinstance(v, list) and len(v) <= 8:
+    if isinstance(v, list) and len(v) <= 16:
         return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    if isinstance(v, list):
+        head = ", ".join(_fmt(x) for x in v[:6])
+        tail = ", ".join(_fmt(x) for x in v[-2:])
+        return f"[{head}, …, {tail}] ({len(v)} values)"
     if isinstance(v, dict):
         return ", ".join(f"{k}: {_fmt(x)}" for k, x in v.items())
     return str(v)

@@ -75,3 +75,13 @@ def test_cli_reports_config_errors_without_traceback(tmp_path, capsys):
     assert main(["sweep", str(p)]) == 2
     err = capsys.readouterr().err
     assert "unknown kind 'nonsense'" in err and "Traceback" not in err
+
+
+def test_report_metrics_keep_every_value_of_short_lists_and_count_long_ones():
+    from jaxbal.io import _fmt
+
+    assert _fmt(0.123456) == "0.1235"
+    nine = [0.5042612400882305] * 9
+    assert _fmt(nine) == "[" + ", ".join(["0.5043"] * 9) + "]"
+    long = [float(k) for k in range(40)]
+    assert _fmt(long) == "[0, 1, 2, 3, 4, 5, …, 38, 39] (40 values)"

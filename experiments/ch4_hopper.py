@@ -125,7 +125,9 @@ def hop_figures(out):
     run_thesis = sim_fn(jnp.asarray(THESIS_ETA))
     thesis = _np(hop_summary(P, run_thesis))
     # 2. the launch state found by the gradient search, starting from the thesis's one
-    _, jac_fn = make_hop_fn(P, hop_length=L_H, launch_duration=DUR, h=sim["h"],
+    # the search at its own step (h = 1e-4 s, as the CLI and the race); the found state is
+    # then re-simulated at the configured step for hop.json and the figures
+    _, jac_fn = make_hop_fn(P, hop_length=L_H, launch_duration=DUR, h=1e-4,
                             period=sim["period"])
     t0 = time.perf_counter()
     res = search_launch(jac_fn, L_H, seed=0, starts=1, x0=THESIS_ETA, progress=False)

@@ -287,10 +287,15 @@ def _outcomes(rows):
     return tuple(out)
 
 
-def _outcome_axes(x, hop_m, xi, ok, lh):
-    """Three stacked panels; the top two show hop length (filled: rebalances) and xi vs x."""
+def _outcome_axes(x, hop_m, xi, ok, lh, mark, title):
+    """Three stacked panels; the top two show hop length (filled: rebalances) and xi vs x; all
+    three gridded, with a grey line at ``mark`` (the value in use)."""
     fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
     a1, a2, _ = axes
+    for a in axes:
+        a.grid(alpha=0.3)
+        a.axvline(mark, color="grey", lw=0.8)
+    a1.set_title(title, fontsize=10)
     a1.plot(x, hop_m, "-", color="C0", lw=0.8)
     a1.scatter(x[ok], hop_m[ok], color="C0", label="rebalances")
     a1.scatter(x[~ok], hop_m[~ok], facecolors="none", edgecolors="C0", label="falls")
@@ -326,17 +331,14 @@ def _launch_duration_sweep(P, sim, eta, lh, dur, save):
     hop_m, xi, ok, tep, lost = _outcomes([r[0] for r in rows])
     t_off = np.array([r[1] for r in rows])
     D = np.array(durations)
-    fig, (a1, a2, a3) = _outcome_axes(D, hop_m, xi, ok, lh)
+    fig, (a1, a2, a3) = _outcome_axes(
+        D, hop_m, xi, ok, lh, dur,
+        f"Thesis launch state {list(eta)}, $L_H$ = {lh} m: effect of the launch duration")
     a3.plot(D, t_off, "o-", ms=4, label="our launch: contact first lost")
     a3.axhline(1.1, color="k", ls="--", lw=0.8, label="thesis (§4.2.2): about 1.1 s")
     a3.set_ylabel("time (s)")
     a3.set_xlabel("launch duration (s of the time-reversed run kept)")
     a3.legend(fontsize=8)
-    for a in (a1, a2, a3):
-        a.grid(alpha=0.3)
-        a.axvline(dur, color="grey", lw=0.8)
-    a1.set_title(f"Thesis launch state {list(eta)}, $L_H$ = {lh} m: effect of the launch duration",
-                 fontsize=10)
     save("launch_duration", "Thesis launch state: hop and rebalancing vs launch duration", fig,
          {"launch_durations_s": D, "hop_length_m": hop_m, "capture_error_m": xi,
           "rebalanced": ok, "tep_min": tep, "contact_lost_in_launch_s": lost,
@@ -364,16 +366,13 @@ def _launch_pole_sweep(P, sim, eta, lh, dur, save):
     f = jax.jit(one)
     rows = [_np(f(jnp.asarray(eta), p)) for p in poles]
     hop_m, xi, ok, tep, lost = _outcomes(rows)
-    fig, (a1, a2, a3) = _outcome_axes(poles, hop_m, xi, ok, lh)
+    fig, (a1, a2, a3) = _outcome_axes(
+        poles, hop_m, xi, ok, lh, p_default,
+        f"Thesis launch state {list(eta)}, $L_H$ = {lh} m: launch tracking pole")
     a3.plot(poles, tep, "o-", ms=4, label="launch error TEP (min over the launch)")
     a3.plot(poles, lost, "s-", ms=4, label="contact lost in the crouch (s)")
     a3.set_xlabel("pole p of the launch tracking gains s (s + p)$^3$")
     a3.legend(fontsize=8)
-    for a in (a1, a2, a3):
-        a.grid(alpha=0.3)
-        a.axvline(p_default, color="grey", lw=0.8)
-    a1.set_title(f"Thesis launch state {list(eta)}, $L_H$ = {lh} m: launch tracking pole",
-                 fontsize=10)
     save("launch_pole", "Thesis launch state: hop and rebalancing vs launch tracking pole", fig,
          {"poles": poles, "hop_length_m": hop_m, "capture_error_m": xi, "rebalanced": ok,
           "tep_min": tep, "contact_lost_in_launch_s": lost, "default_pole": p_default},

@@ -140,3 +140,53 @@ def test_controller_matches_the_2d_law_in_a_vertical_plane():
     from jaxbal.robots import balancer2d as b2d
     st2 = b2d.State(jnp.array([pl.phi, pl.psi]), jnp.array([dphi, dpsi]))
     np.testing.assert_allclose(tm.tau_b, momentum.torque_311(p2, g, st2), rtol=1e-9)
+
+
+@pytest.mark.parametrize("psi_deg", [20.0, 90.0, 140.0])
+@pytest.mark.parametrize("poles", [12.0, (-5.0, -8.0 + 3.0j, -8.0 - 3.0j)])
+def test_swivel_pole_placement_puts_the_full_linearised_poles_there(psi_deg, poles):
+    """The gains of the swivel-direction model place the poles of the whole robot: the
+    eigenvalues of the linearised 10-state closed loop (bend law at -7, swivel law from
+    :func:`swivel_pole_placement`) are the four bend poles, the three requested swivel poles and
+    three neutral modes (yaw, plane angle, yaw rate), at any bend angle."""
+    p = b3.load_params()
+    psi = np.radians(psi_deg)
+    g = bs.swivel_pole_placement(p, psi, poles)
+    lam = np.linalg.eigvals(bs._closed_loop_jacobian(p, psi, g, 7.0))
+    want = -np.full(3, poles) if np.isscalar(poles) else np.asarray(poles)
+    for w in want:  # each requested pole is an eigenvalue (a triple one splits by ~eps^(1/3))
+        assert np.min(np.abs(lam - w)) < 2e-3 * abs(w)
+    assert np.sum(np.abs(lam + 7.0) < 0.05) == 4  # the bend poles stay at -7
+    assert np.sum(np.abs(lam) < 1e-4) == 3  # a double zero splits by ~sqrt(eps)
+    # the model's own cubic agrees with the full linearisation for other gains too (the
+    # hand-tuned k1..k3; k4 = 0, since the plane term couples the plane angle in)
+    hand = bs.HAND_TUNED._replace(k4=jnp.asarray(0.0))
+    cubic = bs.swivel_poles(p, psi, hand)
+    lam_h = np.linalg.eigvals(bs._closed_loop_jacobian(p, psi, hand, 7.0))
+    for w in cubic:
+        assert np.min(np.abs(lam_h - w)) < 1e-6 * abs(w)
+
+
+def test_swivel_model_is_symmetric_with_the_bend_direction_near_upright():
+    """Near psi = 0 the two directions are alike: the swivel input gain ``b`` equals the bend
+    direction's, which is ``-(m1 + m2) g`` times the 2D balancer's ``1 / (a / K)`` at upright;
+    measured here as the bend's ``dddL_b / dtau_b`` by the same derivative."""
+    p = b3.load_params()
+    m = bs.swivel_model(p, np.radians(1.0))
+    y = b3.q_from_plane(p, np.radians(1.0), 0.0, 0.0, 0.3)
+    pl = b3.plane(p, y)
+    J = jax.jacfwd(lambda dy: b3.angular_momentum_rates(p, y, dy)[1])(jnp.zeros(5))
+
+    def dddL_b(tau_b):
+        t46, t5 = bs.knee_torques(y, tau_b, 0.0, pl.B, pl.S)
+        ddy = b3.dynamics(p, b3.State(y, jnp.zeros(5)), jnp.stack([t46, t5])).dq
+        return (J @ ddy) @ pl.B
+
+    assert m.b < 0 and m.a > 0
+    assert float(jax.jacfwd(dddL_b)(0.0)) == pytest.approx(m.b, rel=1e-3)
+    with pytest.raises(ValueError, match="psi"):
+        bs.swivel_model(p, 0.0)
+    with pytest.raises(ValueError, match="conjugate"):
+        bs.swivel_pole_placement(p, 1.0, (-5.0, -8.0 + 3.0j, -8.0 - 2.0j))
+    with pytest.raises(ValueError, match="negative real"):
+        bs.swivel_pole_placement(p, 1.0, (5.0, -8.0, -9.0))

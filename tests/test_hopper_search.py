@@ -115,6 +115,27 @@ def test_the_ratio_test_keeps_a_chain_whose_steps_deliver_what_they_predict():
     assert all(b < a for a, b in zip(merits[:-1], merits[1:], strict=True))
 
 
+def test_trust_radius_doubles_after_steps_that_deliver_and_stays_capped():
+    """Trust-region update: on the linear stand-in every step delivers its predicted cut, so
+    from the edge of its radius the next radius doubles (0.05, 0.1, 0.2, then capped at
+    ``max_radius``) and the target is reached in fewer hops than with a fixed radius."""
+    kw = dict(tol=1e-4, seed=0, starts=1, progress=False, max_step=0.05, max_newton=100,
+              max_rounds=100, patience=100)
+    fixed = search_launch(_fake_hops(0.5)[0], 0.5, max_radius=0.05, **kw)
+    grown = search_launch(_fake_hops(0.5)[0], 0.5, max_radius=0.2, **kw)
+    assert fixed.success and grown.success
+    assert grown.hops_simulated < fixed.hops_simulated
+    lo, hi = THESIS_BOX
+    half = 0.5 * np.abs(hi - lo) * 2.0
+    etas = np.array([h["eta"] for h in grown.history])
+    steps = np.linalg.norm(np.diff(etas, axis=0) / half, axis=1)
+    # all but the last step end on the radius: 0.05, 0.1, 0.2, 0.2, ...
+    np.testing.assert_allclose(steps[:3], [0.05, 0.1, 0.2], rtol=1e-9)
+    assert np.all(steps <= 0.2 * (1 + 1e-9))
+    with pytest.raises(ValueError, match="max_radius"):
+        search_launch(_fake_hops(0.5)[0], 0.5, max_radius=0.01, **kw)
+
+
 def test_search_that_cannot_succeed_reports_the_best_hop():
     jac_fn, _ = _fake_hops(0.5)
     res = search_launch(jac_fn, 3.0, tol=1e-3, seed=0, starts=2, max_rounds=3,

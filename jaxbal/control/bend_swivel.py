@@ -34,6 +34,7 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxbal.config import ConfigError, Field, read_toml, validate_table
 from jaxbal.control import momentum
@@ -51,6 +52,10 @@ __all__ = [
     "terms",
     "knee_torques",
     "bend_swivel_controller",
+    "SwivelModel",
+    "swivel_model",
+    "swivel_pole_placement",
+    "swivel_poles",
 ]
 
 #: Tolerance on ``sin psi`` below which the robot plane counts as undefined.
@@ -178,3 +183,91 @@ def bend_swivel_controller(p: b3.Params, swivel: SwivelGains, pole=7.0, tracking
         return jnp.stack([tm.tau46, tm.tau5])
 
     return controller
+
+
+class SwivelModel(NamedTuple):
+    """The swivel direction of the balanced robot, linearised: ``dddL_s = a dL_s + b tau_s``."""
+
+    psi: float
+    a: float  # s^-2: the gravity term (the open loop has poles 0, +-sqrt(a))
+    b: float  # s^-3 per (N m s): the input gain dddL_s / dtau_s at rest (negative)
+
+
+def _closed_loop_jacobian(p: b3.Params, psi: float, swivel: SwivelGains, pole: float,
+                          theta: float = 0.3) -> np.ndarray:
+    """Jacobian of the closed loop (crouched balance at ``psi``, set point ``psi_d = psi``)."""
+    ctrl = bend_swivel_controller(p, swivel, pole)
+    y0 = b3.q_from_plane(p, psi, 0.0, 0.0, theta)
+    cmd = constant(psi, theta)(0.0)
+
+    def f(x):
+        st = b3.State(x[:5], x[5:])
+        d = b3.dynamics(p, st, ctrl(0.0, st, cmd))
+        return jnp.concatenate([d.q, d.dq])
+
+    return np.asarray(jax.jacfwd(f)(jnp.concatenate([y0, jnp.zeros_like(y0)])))
+
+
+def swivel_model(p: b3.Params, psi, pole: float = 7.0) -> SwivelModel:
+    """Linear model of the swivel direction at the balanced pose bent by ``psi`` (rad).
+
+    At rest, ``dL/dt = c g (-Y, X, 0)`` (5.28) makes ``d^3 L_s/dt^3`` linear in the accelerations,
+    so its response to ``tau_s`` (composed by (5.36)–(5.39)) is ``b = d dddL_s / d tau_s``
+    (forward-mode derivative through the dynamics). Out of the robot plane the robot is then a
+    chain of three integrators with a gravity term, ``dddL_s = a dL_s + b tau_s``, decoupled from
+    the bend direction (the Appendix's decoupling); ``a`` is read from the closed loop with the
+    bend law (poles ``-pole``) on and the swivel law off: its one unstable pole is ``+sqrt(a)``.
+    (Checked in tests: the gains of :func:`swivel_pole_placement` put the linearised closed
+    loop's swivel poles where they are asked to be.)
+    """
+    psi = float(psi)
+    if not 0.0 < psi < np.pi:
+        raise ValueError(f"psi = {psi} rad: the swivel model needs a bent robot, 0 < psi < pi")
+    y = b3.q_from_plane(p, psi, 0.0, 0.0, 0.3)
+    pl = b3.plane(p, y)
+    J = jax.jacfwd(lambda dy: b3.angular_momentum_rates(p, y, dy)[1])(jnp.zeros(5))
+
+    def dddL_s(tau_s):
+        t46, t5 = knee_torques(y, 0.0, tau_s, pl.B, pl.S)
+        ddy = b3.dynamics(p, b3.State(y, jnp.zeros(5)), jnp.stack([t46, t5])).dq
+        return (J @ ddy) @ pl.S
+
+    b = float(jax.jacfwd(dddL_s)(0.0))
+    zero = SwivelGains(*(jnp.asarray(0.0),) * 4)
+    lam = np.linalg.eigvals(_closed_loop_jacobian(p, psi, zero, pole))
+    return SwivelModel(psi, float(np.max(lam.real)) ** 2, b)
+
+
+def swivel_pole_placement(p: b3.Params, psi, poles, k4: float = 0.0,
+                          pole: float = 7.0) -> SwivelGains:
+    """k1, k2, k3 of (5.34) placing the three swivel poles of the linearised robot at ``poles``.
+
+    The thesis tuned the swivel gains by hand and names computing them from the dynamics in the
+    swivel direction as the better way (§5.5). With :func:`swivel_model`'s ``(a, b)``, the swivel
+    law closes ``dddL_s = a dL_s + b (k1 ddL_s + k2 dL_s + k3 L_s)``; matching
+    ``s^3 + c2 s^2 + c1 s + c0 = prod(s - p_i)``: ``k1 = -c2 / b``, ``k2 = -(c1 + a) / b``,
+    ``k3 = -c0 / b``. ``poles``: three values with negative real parts (complex ones in conjugate
+    pairs), or one number ``p > 0`` for a triple pole at ``-p``.
+    """
+    P = np.atleast_1d(np.asarray(poles, dtype=complex))
+    if P.size == 1:
+        if not (P[0].imag == 0 and P[0].real > 0):
+            raise ValueError(f"poles = {poles}: a single number must be a positive pole p "
+                             "(triple pole at -p)")
+        P = -np.full(3, P[0].real)
+    if P.size != 3 or not np.all(P.real < 0):
+        raise ValueError(f"poles = {poles}: need three poles with negative real parts")
+    c = np.poly(P)
+    if np.max(np.abs(c.imag)) > 1e-9 * np.max(np.abs(c)):
+        raise ValueError(f"poles = {poles}: complex poles must come in conjugate pairs")
+    c = c.real
+    m = swivel_model(p, psi, pole)
+    return SwivelGains(k1=jnp.asarray(-c[1] / m.b), k2=jnp.asarray(-(c[2] + m.a) / m.b),
+                       k3=jnp.asarray(-c[3] / m.b), k4=jnp.asarray(float(k4)))
+
+
+def swivel_poles(p: b3.Params, psi, swivel: SwivelGains) -> np.ndarray:
+    """The three swivel poles of the linearised robot under ``swivel`` (roots of the cubic)."""
+    m = swivel_model(p, psi)
+    k1, k2, k3 = (float(swivel.k1), float(swivel.k2), float(swivel.k3))
+    return np.sort_complex(np.roots([1.0, -m.b * k1, -(m.a + m.b * k2), -m.b * k3]))

@@ -232,7 +232,7 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                   starts: int = 1, max_rounds: int = 40, max_newton: int = 8,
                   scale: float = 2.0, x0=None, max_step: float = 0.25,
                   capture_band=(-0.03, 0.02), patience: int = 2, stall_ratio: float = 0.7,
-                  min_ratio: float = 0.25,
+                  min_ratio: float = 0.25, max_radius: float | None = None,
                   progress: bool = True) -> LaunchSearchResult:
     """Launch state whose hop lands within ``tol`` of ``target`` and rebalances.
 
@@ -245,7 +245,13 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
     the band is what makes the landing recoverable, so the failure to rebalance enters the
     search as a smooth residual rather than a yes/no flag.
 
-    Steps are limited to ``max_step`` (in box half-widths). A step whose hop is not worth
+    Steps are limited to a trust radius of ``max_step`` (in box half-widths). After a step that
+    reached the edge of its radius and delivered at least 3/4 of the merit cut the linear model
+    predicted, the next radius is twice the last, up to ``max_radius`` (default 4 ``max_step``;
+    ``max_radius = max_step`` keeps it fixed), as in the usual trust-region update (Nocedal &
+    Wright, *Numerical Optimization*, 2nd ed., Algorithm 4.1); such a step does not count as a
+    stall either (its cut was small because the region was, not because the hop length has a
+    floor there). A step whose hop is not worth
     refining (the launch failed, the robot tumbled; see :func:`_sane`) is retried from the last
     good state at half its length. A chain starts afresh from a new draw when its start is not
     worth refining, after ``max_newton`` steps, or after ``patience`` consecutive steps that
@@ -266,6 +272,10 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
     Every simulated hop counts in ``hops_simulated`` (a hop with tangents counts as one hop;
     its wall-time cost, about two to three forward hops, shows in ``wall_time_s``).
     """
+    max_radius = 4.0 * max_step if max_radius is None else float(max_radius)
+    if not max_step > 0 or not max_radius >= max_step:
+        raise ValueError(f"need 0 < max_step <= max_radius (got max_step = {max_step}, "
+                         f"max_radius = {max_radius})")
     rng = np.random.default_rng(seed)
     lo, hi = THESIS_BOX
     half = 0.5 * np.abs(hi - lo) * scale
@@ -284,6 +294,7 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
     stalls = np.zeros(starts, int)  # consecutive steps that did not cut the merit enough
     radius = np.full(starts, max_step)
     step_len = np.zeros(starts)  # length of the last step taken (box half-widths)
+    used_radius = np.full(starts, max_step)  # trust radius the last step was cut to
     anchor: list = [None] * starts  # (eta, r, jac) of the last hop worth refining
     m_pred = np.full(starts, np.nan)  # merit the linear model predicted for the last step
     m_anchor = np.full(starts, np.nan)  # merit at the anchor of the last step
@@ -320,12 +331,16 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                                      float(summ["landing_capture_error_m"][i]), jac[i],
                                      capture_band)
                 anchor[i] = (etas[i].copy(), r, j)
-                radius[i] = max_step
                 m = _merit(r)
-                stalls[i] = stalls[i] + 1 if (age[i] and m > stall_ratio * best_m[i]) else 0
-                best_m[i] = min(best_m[i], m)
                 cut = m_anchor[i] - m_pred[i]
                 rho = (m_anchor[i] - m) / cut if (age[i] and cut > 0) else 1.0
+                # a step cut short by its radius that delivered what the model predicted
+                grow = bool(age[i]) and rho > 0.75 and step_len[i] >= 0.999 * used_radius[i]
+                radius[i] = max(max_step, min(2.0 * used_radius[i], max_radius)) if grow \
+                    else max_step
+                stalls[i] = stalls[i] + 1 if (age[i] and not grow
+                                              and m > stall_ratio * best_m[i]) else 0
+                best_m[i] = min(best_m[i], m)
                 m_anchor[i] = m
                 if rho < min_ratio:
                     anchor[i], age[i], radius[i] = None, 0, max_step
@@ -349,6 +364,7 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                 continue
             e0, r0, j0 = anchor[i]
             d = gauss_newton_step(r0, j0, half, max_step=radius[i])
+            used_radius[i] = radius[i]
             m_pred[i] = _merit(r0 + j0 @ d)
             step_len[i] = float(np.linalg.norm(d / half))
             etas[i] = e0 + d

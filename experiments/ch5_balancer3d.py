@@ -43,7 +43,7 @@ CHAPTER = "Chapter 5: 3D balancer"
 STRAIGHT_IDS = [f"fig5.{i}" for i in range(9, 21)]
 CROUCH_IDS = [f"fig5.{i}" for i in range(21, 25)]
 ROTATE_IDS = ["fig5.25", "fig5.26"]
-IDS = STRAIGHT_IDS + CROUCH_IDS + ROTATE_IDS + ["swivel_compare", "anim5"]
+IDS = STRAIGHT_IDS + CROUCH_IDS + ROTATE_IDS + ["swivel_compare", "anim5", "swivel_poles"]
 DT = 1e-3          # RK4 step of the 5 s runs (straightening, crouching)
 DT_LONG = 2e-3     # RK4 step of the 26 s crouch-rotate-straighten run
 POLE = 7.0         # bend law poles at -7, as in chapter 3
@@ -234,6 +234,49 @@ def _animation(p, r, path: Path, n_frames: int = 24, t_end: float = 1.2):
     return fig
 
 
+PSI_GRID_DEG = (5, 15, 30, 45, 60, 75, 90, 105, 120, 135, 150)
+
+
+def _swivel_poles(out, p, sets):
+    """The swivel direction linearised at crouched balance (``dddL_s = a dL_s + b tau_s``) and the
+    three swivel poles each gain set places, over the bend angle."""
+    psi = np.radians(PSI_GRID_DEG)
+    models = [bs.swivel_model(p, x, POLE) for x in psi]
+    poles = {n: np.array([bs.swivel_poles(p, x, g) for x in psi]) for n, g in sets.items()}
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    a1.plot(PSI_GRID_DEG, [m.a for m in models], "o-", label="a (1/s^2): open-loop poles 0, ±sqrt(a)")
+    a1.plot(PSI_GRID_DEG, [-m.b for m in models], "s-", label="-b: dddL_s / dtau_s at rest")
+    a1.set_xlabel("bend angle psi (deg)")
+    a1.set_title("swivel direction, linearised at crouched balance", fontsize=9)
+    a1.grid(alpha=0.3)
+    a1.legend(fontsize=7)
+    for (name, P), mk in zip(poles.items(), ["o", "x", "^"], strict=False):
+        sc = a2.scatter(P.real.ravel(), P.imag.ravel(), c=np.repeat(PSI_GRID_DEG, 3),
+                        marker=mk, cmap="viridis", label=f"{name} {tuple(round(float(k), 3) for k in sets[name][:3])}")
+    fig.colorbar(sc, ax=a2, label="psi (deg)")
+    a2.axvline(0, color="k", lw=0.8)
+    a2.set_xlabel("Re (1/s)")
+    a2.set_ylabel("Im (1/s)")
+    a2.set_title("swivel poles of (5.34) with k1, k2, k3 (bend poles at -7 not shown)", fontsize=9)
+    a2.grid(alpha=0.3)
+    a2.legend(fontsize=7)
+    fig.tight_layout()
+    at90 = PSI_GRID_DEG.index(90)
+    metrics = {"a_per_s2": [m.a for m in models], "b": [m.b for m in models]}
+    for name, P in poles.items():
+        metrics[f"{name}.poles_at_90deg_re"] = [float(z.real) for z in P[at90]]
+        metrics[f"{name}.poles_at_90deg_im"] = [float(z.imag) for z in P[at90]]
+        metrics[f"{name}.slowest_pole_re"] = float(P.real.max())
+    write_result(out, "swivel_poles", "Swivel direction: linear model and placed poles vs bend",
+                 fig=fig, metrics=metrics, config={"psi_deg": list(PSI_GRID_DEG), "pole": POLE},
+                 notes=("jaxbal.control.bend_swivel.swivel_model / swivel_poles: at rest the "
+                        "third derivative of L_s is linear in the accelerations; b is its "
+                        "derivative with respect to tau_s, a the square of the one unstable pole "
+                        "of the linearised closed loop with the bend law on and the swivel law "
+                        "off. swivel_pole_placement inverts this for requested poles (tests check "
+                        "it against the full 10-state linearisation)."), chapter=CHAPTER)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", required=True)
@@ -417,6 +460,9 @@ def main(argv: list[str] | None = None) -> int:
             write_result(out, "fig5.26", "Crouching, rotating and straightening: plane angle",
                          fig=fig, data=data, metrics=m, config=cfg, thesis=thesis,
                          notes=notes.strip(), chapter=CHAPTER)
+
+    if not only or "swivel_poles" in only:
+        _swivel_poles(out, p, sets)
 
     if len(names) > 1 and (not only or "swivel_compare" in only):
         flat = {f"{case}.{k}": v for case, mm in compare.items() for k, v in mm.items()}

@@ -242,7 +242,8 @@ def _swivel_poles(out, p, sets):
     three swivel poles each gain set places, over the bend angle."""
     psi = np.radians(PSI_GRID_DEG)
     models = [bs.swivel_model(p, x, POLE) for x in psi]
-    poles = {n: np.array([bs.swivel_poles(p, x, g) for x in psi]) for n, g in sets.items()}
+    poles = {n: np.array([bs.swivel_poles(p, x, g, m) for x, m in zip(psi, models, strict=True)])
+             for n, g in sets.items()}
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
     a1.plot(PSI_GRID_DEG, [m.a for m in models], "o-", label="a (1/s^2): open-loop poles 0, ±sqrt(a)")
     a1.plot(PSI_GRID_DEG, [-m.b for m in models], "s-", label="-b: dddL_s / dtau_s at rest")

@@ -266,8 +266,10 @@ def swivel_pole_placement(p: b3.Params, psi, poles, k4: float = 0.0,
                        k3=jnp.asarray(-c[3] / m.b), k4=jnp.asarray(float(k4)))
 
 
-def swivel_poles(p: b3.Params, psi, swivel: SwivelGains) -> np.ndarray:
-    """The three swivel poles of the linearised robot under ``swivel`` (roots of the cubic)."""
-    m = swivel_model(p, psi)
+def swivel_poles(p: b3.Params, psi, swivel: SwivelGains,
+                 model: SwivelModel | None = None) -> np.ndarray:
+    """The three swivel poles of the linearised robot under ``swivel`` (roots of the cubic);
+    ``model``: a :func:`swivel_model` already computed at ``psi`` (else computed here)."""
+    m = swivel_model(p, psi) if model is None else model
     k1, k2, k3 = (float(swivel.k1), float(swivel.k2), float(swivel.k3))
     return np.sort_complex(np.roots([1.0, -m.b * k1, -(m.a + m.b * k2), -m.b * k3]))

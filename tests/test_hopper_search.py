@@ -219,3 +219,55 @@ def test_short_tangent_run_and_short_reference_give_the_full_hops_jacobian_and_s
     # a launch longer than the simulated launch window is refused, not cut silently
     with pytest.raises(ValueError, match="launch_duration"):
         simulate_hop(P, default_settings(), h=period, period=period, launch_duration=3.5)
+
+
+def test_launch_pole_as_fifth_variable_has_the_right_derivative():
+    """``make_hop_fn(search_pole=True)``: with the pole at the default 20 the hop and the first
+    four Jacobian columns are those of the four-variable function, and the fifth column (the
+    launch pole) agrees with central differences of the hop length and capture error."""
+    from jaxbal.hopsim import THESIS_ETA
+    from jaxbal.optimise.launch import make_hop_fn
+
+    period = 2e-4  # coarser than the search's 1e-4 to keep the test short; same code path
+    kw = dict(h=period, period=period, launch_duration=1.6)
+    _, j4 = make_hop_fn(P, **kw)
+    b5, j5 = make_hop_fn(P, search_pole=True, **kw)
+    s4, J4 = j4(jnp.asarray([THESIS_ETA]))
+    s5, J5 = j5(jnp.asarray([list(THESIS_ETA) + [20.0]]))
+    assert float(s5["hop_length_m"][0]) == float(s4["hop_length_m"][0])
+    np.testing.assert_allclose(J5[0, :, :4], J4[0], rtol=1e-12, atol=1e-15)
+    eps = 1e-4
+    s = b5(jnp.asarray([list(THESIS_ETA) + [20.0 + eps], list(THESIS_ETA) + [20.0 - eps]]))
+    fd = [(s[k][0] - s[k][1]) / (2 * eps) for k in ("hop_length_m", "landing_capture_error_m")]
+    np.testing.assert_allclose(J5[0, :, 4], fd, rtol=0.02)
+    assert abs(float(J5[0, 1, 4])) > 1e-4  # the pole moves the landing (xi), not only noise
+    with pytest.raises(ValueError, match="not both"):
+        make_hop_fn(P, pole_track=7.0, search_pole=True, **kw)
+
+
+def test_five_variable_search_keeps_the_pole_in_its_range():
+    """The stand-in extended by a pole that shifts the capture error: the search solves it,
+    every iterate's pole lies in ``pole_range``, and a four-component x0 is refused."""
+    rng = np.random.default_rng(3)
+    A = np.column_stack([rng.normal(size=(2, 4)) * [[0.3], [0.2]], [0.0, 0.004]])
+    lo, hi = THESIS_BOX
+    c = np.append(0.5 * (lo + hi), 12.0)
+
+    def jac_fn(etas):
+        etas = np.asarray(etas)
+        r = (etas - c) @ A.T + np.array([0.5 + 0.01, 0.05])
+        n = len(etas)
+        summ = {"hop_length_m": r[:, 0], "landing_capture_error_m": r[:, 1],
+                "rebalanced": (r[:, 1] > -0.06) & (r[:, 1] < 0.04), "landed": np.ones(n, bool),
+                "hop_possible": np.ones(n, bool)}
+        return summ, np.broadcast_to(A, (n, 2, 5))
+
+    res = search_launch(jac_fn, 0.5, tol=1e-4, seed=0, starts=2, progress=False,
+                        pole_range=(5.0, 25.0))
+    assert res.success and res.eta.shape == (5,)
+    poles = np.array([h["eta"][4] for h in res.history])
+    assert np.all((poles >= 5.0) & (poles <= 25.0))
+    with pytest.raises(ValueError, match="x0 has 4 components"):
+        search_launch(jac_fn, 0.5, x0=0.5 * (lo + hi), progress=False, pole_range=(5.0, 25.0))
+    with pytest.raises(ValueError, match="pole_range"):
+        search_launch(jac_fn, 0.5, progress=False, pole_range=(25.0, 5.0))

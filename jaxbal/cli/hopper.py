@@ -25,17 +25,31 @@ def _optimise_launch(args) -> int:
         raise ValueError(f"--tol must be positive, got {args.tol}")
     if args.launch_pole is not None and not args.launch_pole > 0:
         raise ValueError(f"--launch-pole must be positive, got {args.launch_pole}")
+    prange = args.search_launch_pole
+    if prange is not None:
+        if args.launch_pole is not None:
+            raise ValueError("--launch-pole and --search-launch-pole exclude each other (a fixed "
+                             "launch pole, or one searched in a range)")
+        if not 0 < prange[0] < prange[1]:
+            raise ValueError(f"--search-launch-pole LO HI needs 0 < LO < HI, got {prange}")
     params, _ = hop.load_params(args.config)
-    _, jac_fn = make_hop_fn(params, hop_length=args.hop_length, pole_track=args.launch_pole)
+    _, jac_fn = make_hop_fn(params, hop_length=args.hop_length, pole_track=args.launch_pole,
+                            search_pole=prange is not None)
     res = search_launch(jac_fn, args.hop_length, tol=args.tol, seed=args.seed,
                         starts=args.starts, max_rounds=args.rounds, scale=args.box_scale,
-                        progress=True)
+                        pole_range=None if prange is None else tuple(prange), progress=True)
+    pole = args.launch_pole if args.launch_pole is not None else float(
+        default_settings().pole_track)
+    if prange is not None and res.eta is not None:
+        # the search's fifth component is the launch pole; eta stays the launch state
+        pole = float(res.eta[4])
+        res = res._replace(eta=np.asarray(res.eta[:4]))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rec = to_json(res)
     rec["hop_length_target_m"] = args.hop_length
-    rec["launch_pole"] = args.launch_pole if args.launch_pole is not None else float(
-        default_settings().pole_track)
+    rec["launch_pole"] = pole
+    rec["launch_pole_searched"] = prange is not None
     (out / "launch.json").write_text(json.dumps(rec, indent=2))
     import matplotlib
 
@@ -61,12 +75,14 @@ def _optimise_launch(args) -> int:
     fig.savefig(out / "launch.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
     if res.success:
-        print(f"launch state {np.round(res.eta, 5).tolist()} hops {res.hop_length_m:.5f} m and "
-              f"rebalances ({res.hops_simulated} simulated hops, {res.wall_time_s:.0f} s) -> {out}")
+        print(f"launch state {np.round(res.eta, 5).tolist()} (launch pole {pole:.4g}) hops "
+              f"{res.hop_length_m:.5f} m and rebalances ({res.hops_simulated} simulated hops, "
+              f"{res.wall_time_s:.0f} s) -> {out}")
         return 0
     eta = None if res.eta is None else np.round(res.eta, 5).tolist()
     print(f"jaxbal optimise-launch: {res.message}; best launch state found: {eta} "
-          f"(hop {res.hop_length_m:.4f} m, rebalanced: {res.rebalanced}) -> {out}")
+          f"(launch pole {pole:.4g}; hop {res.hop_length_m:.4f} m, rebalanced: "
+          f"{res.rebalanced}) -> {out}")
     return 1
 
 
@@ -85,5 +101,9 @@ def register(sub) -> None:
                    help="size of the screening box relative to the thesis's range (default 2)")
     p.add_argument("--launch-pole", type=float, default=None,
                    help="pole p of the launch tracking gains s (s + p)^3 (default 20)")
+    p.add_argument("--search-launch-pole", type=float, nargs=2, default=None,
+                   metavar=("LO", "HI"),
+                   help="search the launch pole too, in [LO, HI] (a fifth variable of the "
+                        "Gauss-Newton step; launch.json records the pole found)")
     p.add_argument("--config", default="hopper2d", help="hopper parameter file")
     p.set_defaults(func=_optimise_launch)

@@ -78,7 +78,7 @@ def sample_box(rng: np.random.Generator, n: int, scale: float = 2.0) -> np.ndarr
 def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balance: float = 5.0,
                 launch_duration: float = 1.6, h: float = 1e-4, t_after: float = 2.0,
                 period: float = 1e-4, jac_horizon: float | None = 1.0,
-                pole_track: float | None = None):
+                pole_track: float | None = None, search_pole: bool = False):
     """Jitted, batched ``summary(etas)`` and ``(summary, d r / d eta)`` over a leading axis.
 
     The hop is simulated with RK4 substeps ``h`` and the controller at ``period`` (10 kHz by
@@ -96,8 +96,13 @@ def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balan
     the wall time of a hop with tangents (2.8 -> 1.7 forward hops, h = 1e-4 s).
 
     ``pole_track``: pole of the launch tracking law (4.9); None keeps the default of
-    :func:`jaxbal.hopsim.default_settings` (20).
+    :func:`jaxbal.hopsim.default_settings` (20). ``search_pole=True``: each launch state carries
+    the launch pole as a fifth component, ``(q1, q2, dq1, dq2, p)``, and the Jacobian is 2 x 5
+    (the pole is an array leaf of the settings, so the hop is differentiable in it too).
     """
+    if search_pole and pole_track is not None:
+        raise ValueError("pass either pole_track (a fixed launch pole) or search_pole=True "
+                         "(the pole is the fifth component of each launch state), not both")
     if launch_duration is None and jac_horizon is not None:
         raise ValueError("jac_horizon needs a fixed launch_duration (the launch's end is where "
                          "the tangent run is cut); pass jac_horizon=None")
@@ -115,8 +120,9 @@ def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balan
                              "the time after the launch")
 
     def run_of(eta, max_launch, t_sim):
-        s = default_settings(eta_d=eta, hop_length=hop_length, pole_balance=pole_balance,
-                             **pole_kw)
+        kw = {"pole_track": eta[4]} if search_pole else pole_kw
+        s = default_settings(eta_d=eta[:4], hop_length=hop_length, pole_balance=pole_balance,
+                             **kw)
         return simulate_hop(params, s, h=h, period=period, t_after=t_sim, max_launch=max_launch,
                             save_every=save_every, checkpoint=False,
                             launch_duration=launch_duration)
@@ -233,6 +239,7 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                   scale: float = 2.0, x0=None, max_step: float = 0.25,
                   capture_band=(-0.03, 0.02), patience: int = 2, stall_ratio: float = 0.7,
                   min_ratio: float = 0.25, max_radius: float | None = None,
+                  pole_range: tuple[float, float] | None = None,
                   progress: bool = True) -> LaunchSearchResult:
     """Launch state whose hop lands within ``tol`` of ``target`` and rebalances.
 
@@ -267,6 +274,10 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
     success or after ``max_rounds`` iterations and returns the best hop found (rebalancing
     hops first, then the smallest hop-length error).
 
+    ``pole_range = (lo, hi)``: the launch pole is searched too, as a fifth component of every
+    state (``jac_fn`` from :func:`make_hop_fn` with ``search_pole=True``): drawn uniformly in
+    ``[lo, hi]`` with each start, scaled by half that width in the step, and kept inside it.
+
     The torque limit is enforced by saturation inside the simulation and the loss of contact
     in the crouch is reported (``contact_lost_in_launch_s``); neither enters the step.
     Every simulated hop counts in ``hops_simulated`` (a hop with tangents counts as one hop;
@@ -279,6 +290,23 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
     rng = np.random.default_rng(seed)
     lo, hi = THESIS_BOX
     half = 0.5 * np.abs(hi - lo) * scale
+    if pole_range is not None:
+        p_lo, p_hi = (float(v) for v in pole_range)
+        if not 0 < p_lo < p_hi:
+            raise ValueError(f"pole_range = {pole_range} must be (lo, hi) with 0 < lo < hi")
+        half = np.append(half, 0.5 * (p_hi - p_lo))
+
+    def draw(k):
+        e = sample_box(rng, k, scale)
+        if pole_range is None:
+            return e
+        return np.column_stack([e, rng.uniform(p_lo, p_hi, k)])
+
+    def keep_in(e):
+        if pole_range is not None:
+            e[4] = min(max(e[4], p_lo), p_hi)
+        return e
+
     t0 = time.perf_counter()
     used, hist = 0, []
     bar = None
@@ -286,9 +314,13 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
         from tqdm import tqdm
 
         bar = tqdm(total=None, desc="optimise-launch", unit="hop")
-    etas = sample_box(rng, starts, scale)
+    etas = draw(starts)
     if x0 is not None:
-        etas[0] = np.asarray(x0, float)
+        x0 = np.asarray(x0, float)
+        if x0.shape != etas[0].shape:
+            raise ValueError(f"x0 has {x0.size} components, the search {etas.shape[1]} "
+                             "(q1, q2, dq1, dq2" + (", launch pole)" if pole_range else ")"))
+        etas[0] = x0
     age = np.zeros(starts, int)
     best_m = np.full(starts, np.inf)  # best merit of the current chain
     stalls = np.zeros(starts, int)  # consecutive steps that did not cut the merit enough
@@ -345,7 +377,7 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                 if rho < min_ratio:
                     anchor[i], age[i], radius[i] = None, 0, max_step
                     best_m[i], stalls[i] = np.inf, 0
-                    etas[i] = sample_box(rng, 1, scale)[0]
+                    etas[i] = draw(1)[0]
                     continue
             elif anchor[i] is not None and 0.5 * step_len[i] > max_step / 16:
                 # the step left the region worth refining: back off to half of its length
@@ -354,20 +386,20 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
             else:
                 anchor[i], age[i], radius[i] = None, 0, max_step
                 best_m[i], stalls[i] = np.inf, 0
-                etas[i] = sample_box(rng, 1, scale)[0]
+                etas[i] = draw(1)[0]
                 continue
             if age[i] >= max_newton or stalls[i] >= patience:
                 # an old chain, or one stuck on a plateau of the hop length: start afresh
                 anchor[i], age[i], radius[i] = None, 0, max_step
                 best_m[i], stalls[i] = np.inf, 0
-                etas[i] = sample_box(rng, 1, scale)[0]
+                etas[i] = draw(1)[0]
                 continue
             e0, r0, j0 = anchor[i]
             d = gauss_newton_step(r0, j0, half, max_step=radius[i])
             used_radius[i] = radius[i]
             m_pred[i] = _merit(r0 + j0 @ d)
             step_len[i] = float(np.linalg.norm(d / half))
-            etas[i] = e0 + d
+            etas[i] = keep_in(e0 + d)
             age[i] += 1
     if bar is not None:
         bar.close()

@@ -396,10 +396,12 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                 continue
             e0, r0, j0 = anchor[i]
             d = gauss_newton_step(r0, j0, half, max_step=radius[i])
+            if pole_range is not None:
+                d = keep_in(e0 + d) - e0  # the step actually taken (pole kept in its range)
             used_radius[i] = radius[i]
             m_pred[i] = _merit(r0 + j0 @ d)
             step_len[i] = float(np.linalg.norm(d / half))
-            etas[i] = keep_in(e0 + d)
+            etas[i] = e0 + d
             age[i] += 1
     if bar is not None:
         bar.close()

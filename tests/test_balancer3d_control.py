@@ -190,3 +190,32 @@ def test_swivel_model_is_symmetric_with_the_bend_direction_near_upright():
         bs.swivel_pole_placement(p, 1.0, (-5.0, -8.0 + 3.0j, -8.0 - 2.0j))
     with pytest.raises(ValueError, match="negative real"):
         bs.swivel_pole_placement(p, 1.0, (5.0, -8.0, -9.0))
+
+
+def test_tilt_scheduled_swivel_gains_blend_between_the_two_sets():
+    """``ScheduledSwivel``: the near set below gamma_lo, the far set above gamma_hi, a smooth
+    monotone blend between, even in gamma; a schedule of one set with itself is that set's law
+    exactly (torques at random states); bad edges are refused naming them."""
+    near, far = bs.HAND_TUNED, bs.SwivelGains(*(jnp.asarray(v) for v in (1.0, 4.0, 9.0, -3.0)))
+    sch = bs.scheduled(near, far, 10.0, 25.0)
+    k1 = [float(bs.blend_gains(sch, np.radians(g)).k1) for g in (0, 5, 10, 14, 17.5, 21, 25, 40)]
+    assert k1[:3] == [0.5, 0.5, 0.5] and k1[-2:] == [1.0, 1.0]
+    assert k1[4] == pytest.approx(0.75, abs=1e-12)  # smoothstep(1/2) = 1/2
+    assert all(b > a for a, b in zip(k1[2:7], k1[3:7], strict=False))
+    assert float(bs.blend_gains(sch, -0.3).k2) == float(bs.blend_gains(sch, 0.3).k2)
+    # the blend weight is C1: its slope vanishes at both edges
+    dk = jax.grad(lambda g: bs.blend_gains(sch, g).k1)
+    assert abs(float(dk(np.radians(10.0) + 1e-9))) < 1e-6
+    assert abs(float(dk(np.radians(25.0) - 1e-9))) < 1e-6
+    same = bs.scheduled(near, near, 10.0, 25.0)
+    rng = np.random.default_rng(5)
+    cmd = bs.constant(0.0)(0.0)
+    for _ in range(3):
+        y = b3.q_from_plane(P, rng.uniform(0.2, 2.0), rng.uniform(-0.7, 0.7), 0.02,
+                            rng.uniform(-3, 3))
+        st = b3.State(y, jnp.asarray(rng.normal(size=5) * 0.3))
+        a = bs.bend_swivel_controller(P, near)(0.0, st, cmd)
+        b = bs.bend_swivel_controller(P, same)(0.0, st, cmd)
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="gamma_lo_deg"):
+        bs.scheduled(near, far, 25.0, 10.0)

@@ -52,6 +52,10 @@ __all__ = [
     "terms",
     "knee_torques",
     "bend_swivel_controller",
+    "ScheduledSwivel",
+    "scheduled",
+    "blend_gains",
+    "without_plane_term",
     "SwivelModel",
     "swivel_model",
     "swivel_pole_placement",
@@ -87,6 +91,50 @@ class SwivelGains(NamedTuple):
 #: balance (a positive k4 turns the plane away from theta_d; -8 and beyond lose balance).
 HAND_TUNED = SwivelGains(k1=jnp.asarray(0.5), k2=jnp.asarray(8.0), k3=jnp.asarray(24.0),
                          k4=jnp.asarray(-3.0))
+
+
+class ScheduledSwivel(NamedTuple):
+    """Swivel gains scheduled on the tilt: ``near`` for ``|gamma| <= gamma_lo``, ``far`` for
+    ``|gamma| >= gamma_hi`` (rad), blended smoothly in between (:func:`blend_gains`).
+
+    An extension of (5.35), not in the thesis: each gain is ``k = k_near + w (k_far - k_near)``
+    with ``w`` the smoothstep ``3x^2 - 2x^3`` of ``x = (|gamma| - gamma_lo) / (gamma_hi -
+    gamma_lo)`` clipped to [0, 1]. Near upright the law is the ``near`` set's, so a set that
+    settles fast can be kept there while another set, better at recovering large tilts, acts
+    far from it (docs/balancer3d.md). Build it with :func:`scheduled` (validated)."""
+
+    near: SwivelGains
+    far: SwivelGains
+    gamma_lo: jax.Array
+    gamma_hi: jax.Array
+
+
+def scheduled(near: SwivelGains, far: SwivelGains, gamma_lo_deg: float,
+              gamma_hi_deg: float) -> ScheduledSwivel:
+    """A :class:`ScheduledSwivel` from the blend's edges in degrees (``0 <= lo < hi <= 90``)."""
+    lo, hi = float(gamma_lo_deg), float(gamma_hi_deg)
+    if not 0.0 <= lo < hi <= 90.0:
+        raise ValueError(f"gamma_lo_deg = {lo}, gamma_hi_deg = {hi}: need 0 <= gamma_lo_deg < "
+                         "gamma_hi_deg <= 90")
+    return ScheduledSwivel(near, far, jnp.asarray(np.radians(lo)), jnp.asarray(np.radians(hi)))
+
+
+def blend_gains(swivel, gamma) -> SwivelGains:
+    """The gains acting at tilt ``gamma``: ``swivel`` itself if it is a :class:`SwivelGains`."""
+    if not isinstance(swivel, ScheduledSwivel):
+        return swivel
+    x = jnp.clip((jnp.abs(gamma) - swivel.gamma_lo) / (swivel.gamma_hi - swivel.gamma_lo),
+                 0.0, 1.0)
+    w = x * x * (3.0 - 2.0 * x)
+    return SwivelGains(*(a + w * (b - a) for a, b in zip(swivel.near, swivel.far, strict=True)))
+
+
+def without_plane_term(swivel, on):
+    """``swivel`` with k4 multiplied by ``on`` (0 switches the plane term of (5.35) off)."""
+    if isinstance(swivel, ScheduledSwivel):
+        return swivel._replace(near=swivel.near._replace(k4=swivel.near.k4 * on),
+                               far=swivel.far._replace(k4=swivel.far.k4 * on))
+    return swivel._replace(k4=swivel.k4 * on)
 
 
 def load_swivel_gains(path="balancer3d", table: str = "swivel_optimised") -> SwivelGains:
@@ -146,13 +194,14 @@ def terms(p: b3.Params, state: b3.State, command: Command3D, swivel: SwivelGains
 
     Args:
         p: the controller's model of the robot.
-        swivel: k1…k4.
+        swivel: k1…k4, or a :class:`ScheduledSwivel` (blended at the current tilt).
         pole: the bend law's four closed-loop poles are placed at ``-pole`` (§3.4).
         tracking: include ``L_d`` (3.33) for a moving ``psi_d``.
         eps: tolerance on ``sin psi`` of the guarded bend/swivel axes.
     """
     y, dy = state.q, state.dq
     pl = b3.plane(p, y, eps)
+    swivel = blend_gains(swivel, pl.gamma)
     L = b3.angular_momentum(p, y, dy)
     dL, ddL = b3.angular_momentum_rates(p, y, dy)
     p2 = b3.planar_params(p)

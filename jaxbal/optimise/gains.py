@@ -146,7 +146,7 @@ def simulate(p: b3.Params, gains: bs.SwivelGains, sc: Scenario, *, dt: float, T:
     Straightening scenarios (``theta_on = 0``) use (5.34), i.e. ``k4 = 0``: the robot plane is
     undefined at the upright target, so a plane command there makes no sense.
     """
-    gains = gains._replace(k4=gains.k4 * sc.theta_on)
+    gains = bs.without_plane_term(gains, sc.theta_on)
     ctrl = bs.bend_swivel_controller(p, gains, pole)
 
     def command(t):
@@ -409,6 +409,16 @@ def paired_outcomes(success, settle, success_ref, settle_ref) -> dict:
             "settle_diff_mean_s": float(np.mean(d)) if both.any() else float("nan")}
 
 
+def _gains_record(gains):
+    """``[k1, k2, k3, k4]``, or for a :class:`~jaxbal.control.bend_swivel.ScheduledSwivel`
+    ``{"near": [...], "far": [...], "gamma_lo_deg": ..., "gamma_hi_deg": ...}``."""
+    if isinstance(gains, bs.ScheduledSwivel):
+        return {"near": [float(x) for x in gains.near], "far": [float(x) for x in gains.far],
+                "gamma_lo_deg": float(np.degrees(gains.gamma_lo)),
+                "gamma_hi_deg": float(np.degrees(gains.gamma_hi))}
+    return [float(x) for x in gains]
+
+
 def upright_error(y) -> jax.Array:
     """Largest angle of either link from the vertical (rad): zero only at the upright pose."""
     R3, R6 = b3.body_frames(b3.expand(y))
@@ -418,13 +428,17 @@ def upright_error(y) -> jax.Array:
 def robustness(p: b3.Params, gain_sets: dict[str, bs.SwivelGains], *, n: int = 1000,
                seed: int = 1, T: float = 3.0, dt: float = 2e-3, band_deg: float = 2.0,
                chunk: int = 250, psi_max_deg: float = 130.0, gamma_max_deg: float = 45.0,
-               x_max: float = 0.05) -> dict:
+               x_max: float = 0.05, save_every: int = 10) -> dict:
     """Straighten from ``n`` random stationary starts with each gain set (the same draws).
 
     Draws: psi ~ U(0, psi_max), gamma ~ U(-gamma_max, gamma_max), X_err ~ U(-x_max, x_max),
     theta ~ U(-pi, pi). Success: no divergence and the upright error (:func:`upright_error`)
     below ``band_deg`` from the settling time to the end; the settling time is the first time
     after which it stays below ``band_deg``.
+
+    The upright error is sampled every ``save_every`` steps (20 ms by default; 1 for the
+    settling time to the step). ``gain_sets`` values may also be
+    :class:`~jaxbal.control.bend_swivel.ScheduledSwivel`.
 
     Returns a dict with, for each set, the success rate, median and 90th-percentile settling
     time of the successes, the raw per-draw arrays (``settle`` and ``success``) and, for every
@@ -436,7 +450,7 @@ def robustness(p: b3.Params, gain_sets: dict[str, bs.SwivelGains], *, n: int = 1
     band = np.radians(band_deg)
 
     def one(gains, y):
-        s = simulate(p, gains, _straighten(y), dt=dt, T=T, save_every=10)
+        s = simulate(p, gains, _straighten(y), dt=dt, T=T, save_every=save_every)
         err = jax.vmap(upright_error)(s.y)
         return s.ts, err, s.diverged
 
@@ -461,7 +475,7 @@ def robustness(p: b3.Params, gain_sets: dict[str, bs.SwivelGains], *, n: int = 1
             div[i:i + chunk] = d
         ok = np.isfinite(settle)
         out["sets"][name] = {
-            "gains": [float(x) for x in gains],
+            "gains": _gains_record(gains),
             "success_rate": float(ok.mean()),
             "n_success": int(ok.sum()),
             "n_diverged": int(div.sum()),

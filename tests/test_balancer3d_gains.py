@@ -42,6 +42,25 @@ def test_swivel_gain_tables_load_and_bad_ones_are_named(tmp_path):
         bs.load_swivel_gains(bad, "nope")
 
 
+def test_swivel_schedule_table_loads_and_bad_ones_are_named(tmp_path):
+    g = bs.load_swivel_schedule("balancer3d", "swivel_scheduled")
+    assert isinstance(g, bs.ScheduledSwivel)
+    assert 0.0 <= float(g.gamma_lo) < float(g.gamma_hi)
+    # at the edges the blend is the near and the far set
+    np.testing.assert_allclose(bs.blend_gains(g, g.gamma_lo), g.near, rtol=0, atol=0)
+    np.testing.assert_allclose(bs.blend_gains(g, -g.gamma_hi), g.far, rtol=0, atol=0)
+    src = open(config_path("balancer3d")).read()
+    tail = ("near_k1 = 1.0\nnear_k2 = 1.0\nnear_k3 = 1.0\nnear_k4 = 1.0\nfar_k1 = 1.0\n"
+            "far_k2 = 1.0\nfar_k3 = 1.0\nfar_k4 = 1.0\n")
+    bad = tmp_path / "b.toml"
+    bad.write_text(src + "\n[s_edges]\n" + tail + "gamma_lo_deg = 20.0\ngamma_hi_deg = 5.0\n"
+                   "\n[s_missing]\n" + tail + "gamma_lo_deg = 5.0\n")
+    with pytest.raises(ConfigError, match=r"\[s_edges\]: gamma_lo_deg = 20.0, gamma_hi_deg = 5.0"):
+        bs.load_swivel_schedule(bad, "s_edges")
+    with pytest.raises(ConfigError, match=r"\[s_missing\]: required field 'gamma_hi_deg'"):
+        bs.load_swivel_schedule(bad, "s_missing")
+
+
 @pytest.mark.slow
 def test_batch_cost_gradient_matches_finite_differences():
     batch = jax.tree_util.tree_map(lambda a: a[2:6], og.scenario_batch(P, n_random=2))
@@ -83,6 +102,28 @@ def test_search_swivel_never_returns_a_worse_set():
     # signs of the starting set are kept
     assert np.all(np.sign([float(x) for x in best]) == np.sign([float(x) for x in bs.HAND_TUNED]))
 
+
+
+def test_search_swivel_on_a_schedule_searches_six_gains_and_keeps_the_rest():
+    batch = jax.tree_util.tree_map(lambda a: a[:3], og.scenario_batch(P, n_random=0))
+    kw = dict(T=0.6, save_every=5)
+    far = bs.SwivelGains(*(jnp.asarray(x) for x in (1.0, 8.0, 24.0, -2.0)))
+    start = bs.scheduled(bs.HAND_TUNED, far, 5.0, 20.0)
+    best, hist = og.search_swivel(P, start, batch, steps=2, simplex=0.2, log=None, **kw)
+    assert isinstance(best, bs.ScheduledSwivel)
+    # k4 of both sets and the blend edges are not searched
+    assert float(best.near.k4) == -3.0 and float(best.far.k4) == -2.0
+    assert float(best.gamma_lo) == float(start.gamma_lo)
+    assert float(best.gamma_hi) == float(start.gamma_hi)
+    costs = [h[1] for h in hist]
+    assert all(b <= a for a, b in zip(costs[:-1], costs[1:], strict=True))
+    f = jax.jit(lambda g: og.sweep_cost(P, g, batch, **kw)[0])
+    np.testing.assert_allclose(float(f(best)), costs[-1])
+    assert float(f(best)) <= float(f(start))
+    assert hist[-1][2]["gamma_lo_deg"] == pytest.approx(5.0)
+    with pytest.raises(ValueError, match="non-zero"):
+        og.search_swivel(P, bs.scheduled(bs.HAND_TUNED, far._replace(k2=jnp.asarray(0.0)),
+                                         5.0, 20.0), batch, steps=1, log=None, **kw)
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason="measured: the optimised set wins on the training batch "
@@ -141,3 +182,28 @@ def test_paired_outcomes_counts_discordant_draws_and_mcnemar_p():
     # identical sets: nothing discordant, p = 1
     same = og.paired_outcomes(a, sa, a, sa)
     assert same["only_this"] == same["only_ref"] == 0 and same["mcnemar_p"] == 1.0
+
+
+@pytest.mark.slow
+def test_scheduled_set_vs_hand_tuned_batch_and_1000_draws():
+    """The claim of docs/balancer3d.md and the README, re-measured in one run (about 5 minutes):
+    the committed tilt-scheduled set (`jaxbal tune-swivel --schedule 5 20`) beats the hand-tuned
+    one on the batch cost of its training batch (Table 5.3, 300 random starts of seed 0, two
+    ramps) and on 1000 held-out robustness draws (seed 1000, settling resolved to the 2 ms step):
+    higher success rate (McNemar p < 0.01), shorter median settling time of its own successes,
+    and shorter settling on the draws both recover (paired median)."""
+    sch = bs.load_swivel_schedule("balancer3d", "swivel_scheduled")
+    batch = og.scenario_batch(P, seed=0, n_random=300)
+    cost = jax.jit(lambda g: og.batch_cost(P, g, batch)[0])
+    c_hand, c_sch = float(cost(bs.HAND_TUNED)), float(cost(sch))
+    rob = og.robustness(P, {"hand": bs.HAND_TUNED, "sch": sch}, n=1000, seed=1000, save_every=1)
+    h, s = rob["sets"]["hand"], rob["sets"]["sch"]
+    pr = s["paired"]
+    print(f"batch cost hand {c_hand:.4f} scheduled {c_sch:.4f}; success hand "
+          f"{h['success_rate']:.3f} scheduled {s['success_rate']:.3f} (p {pr['mcnemar_p']:.2g}); "
+          f"median settle hand {h['settle_median_s']:.3f} scheduled {s['settle_median_s']:.3f}; "
+          f"paired median diff {pr['settle_diff_median_s']:+.3f} s")
+    assert c_sch < c_hand
+    assert s["success_rate"] > h["success_rate"] and pr["mcnemar_p"] < 0.01
+    assert s["settle_median_s"] < h["settle_median_s"]
+    assert pr["settle_diff_median_s"] < 0.0 and pr["settle_diff_mean_s"] < 0.0

@@ -46,6 +46,10 @@ def _inspect(args) -> int:
     return 0
 
 
+#: The far set a ``--schedule`` search starts from: the pick of benchmarks/swivel_schedule.py.
+SCHEDULE_FAR_START = (1.0, 8.0, 24.0, -3.0)
+
+
 def _tune_swivel(args) -> int:
     import jax.numpy as jnp
     import numpy as np
@@ -65,15 +69,23 @@ def _tune_swivel(args) -> int:
         raise ValueError("--steps and --n-robust must be positive, --n-random not negative")
     if sweep and not args.simplex > 0:
         raise ValueError(f"--simplex must be positive, got {args.simplex}")
+    if args.schedule is not None and not sweep:
+        raise ValueError("--schedule needs --objective sweep (the schedule is searched by "
+                         "Nelder-Mead on the sweep cost)")
     t_start = time.perf_counter()
     p = b3.load_params(args.config)
     batch = og.scenario_batch(p, seed=args.seed, n_random=args.n_random)
     hand = bs.HAND_TUNED
+    start = hand
+    if args.schedule is not None:
+        # raises with the values named if the edges are not 0 <= lo < hi <= 90
+        start = bs.scheduled(hand, bs.SwivelGains(*(jnp.asarray(x) for x in SCHEDULE_FAR_START)),
+                             *args.schedule)
     print(f"tune-swivel: batch of {batch.y0.shape[0]} scenarios (random starts: seed "
-          f"{args.seed}); optimising from {list(map(float, hand))} by "
+          f"{args.seed}); optimising from {og._gains_record(start)} by "
           f"{'Nelder-Mead on the sweep cost' if sweep else 'Adam on the ' + args.objective + ' cost'}")
     if sweep:
-        best, history = og.search_swivel(p, hand, batch, steps=args.steps, simplex=args.simplex,
+        best, history = og.search_swivel(p, start, batch, steps=args.steps, simplex=args.simplex,
                                          w_settle=args.w_settle)
     else:
         best, history = og.optimise_swivel(p, hand, batch, steps=args.steps, lr=args.lr,
@@ -81,27 +93,27 @@ def _tune_swivel(args) -> int:
     t_search = time.perf_counter() - t_start
     import jax
 
-    cost = jax.jit(lambda k: og.sweep_cost(p, bs.SwivelGains(*k), batch, w_settle=args.w_settle))
-    j_hand, c_hand, s_hand, bad_hand = cost(jnp.stack(list(hand)))
-    j_opt, c_opt, s_opt, bad_opt = cost(jnp.stack(list(best)))
-    _, per_hand, _ = jax.jit(lambda k: og.batch_cost(p, bs.SwivelGains(*k), batch))(
-        jnp.stack(list(hand)))
-    _, per_opt, _ = jax.jit(lambda k: og.batch_cost(p, bs.SwivelGains(*k), batch))(
-        jnp.stack(list(best)))
+    cost = jax.jit(lambda g: og.sweep_cost(p, g, batch, w_settle=args.w_settle))
+    j_hand, c_hand, s_hand, bad_hand = cost(hand)
+    j_opt, c_opt, s_opt, bad_opt = cost(best)
+    bcost = jax.jit(lambda g: og.batch_cost(p, g, batch))
+    _, per_hand, _ = bcost(hand)
+    _, per_opt, _ = bcost(best)
     print(f"batch cost: hand-tuned {float(c_hand):.6g} ({int(bad_hand.sum())} diverged), "
           f"optimised {float(c_opt):.6g} ({int(bad_opt.sum())} diverged)")
     print(f"sweep cost (batch cost + {args.w_settle:g} x settle term): hand-tuned "
           f"{float(j_hand):.6g} (settle term {float(s_hand):.4f}), optimised {float(j_opt):.6g} "
           f"(settle term {float(s_opt):.4f})")
     ref = og.scenario_batch(p, seed=0, n_random=12)
-    ref_cost = jax.jit(lambda k: og.batch_cost(p, bs.SwivelGains(*k), ref))
-    r_hand, _, rbad_hand = ref_cost(jnp.stack(list(hand)))
-    r_opt, _, rbad_opt = ref_cost(jnp.stack(list(best)))
+    ref_cost = jax.jit(lambda g: og.batch_cost(p, g, ref))
+    r_hand, _, rbad_hand = ref_cost(hand)
+    r_opt, _, rbad_opt = ref_cost(best)
     print(f"17-scenario reference batch cost: hand-tuned {float(r_hand):.6g} "
           f"({int(rbad_hand.sum())} diverged), optimised {float(r_opt):.6g} "
           f"({int(rbad_opt.sum())} diverged)")
+    # settling resolved to the 2 ms step (every step saved)
     rob = og.robustness(p, {"hand_tuned": hand, "optimised": best}, n=args.n_robust,
-                        seed=args.seed + 1000)
+                        seed=args.seed + 1000, save_every=1)
     summary = {}
     for name, r in rob["sets"].items():
         summary[name] = {k: v for k, v in r.items() if k not in ("settle", "success")}
@@ -126,6 +138,7 @@ def _tune_swivel(args) -> int:
         "robustness_only_hand_tuned": pr["only_ref"],
         "robustness_mcnemar_p": pr["mcnemar_p"],
         "settle_paired_median_diff_s": pr["settle_diff_median_s"],
+        "settle_paired_mean_diff_s": pr["settle_diff_mean_s"],
         "sweep_cost_hand_tuned": float(j_hand),
         "sweep_cost_optimised": float(j_opt),
         "settle_term_hand_tuned": float(s_hand),
@@ -162,7 +175,8 @@ def _tune_swivel(args) -> int:
               "per_scenario_hand_tuned": np.asarray(per_hand),
               "per_scenario_optimised": np.asarray(per_opt)},
         metrics=metrics,
-        config={"hand_tuned": [float(x) for x in hand], "optimised": [float(x) for x in best],
+        config={"hand_tuned": [float(x) for x in hand], "optimised": og._gains_record(best),
+                "schedule": args.schedule,
                 "steps": args.steps, "lr": args.lr, "seed": args.seed,
                 "n_random": args.n_random, "n_robust": args.n_robust,
                 "objective": args.objective, "simplex": args.simplex,
@@ -175,7 +189,7 @@ def _tune_swivel(args) -> int:
               "are different draws from the same distribution: the sweep is held out.",
         chapter="Chapter 5: 3D balancer",
     )
-    print(f"optimised gains: {[float(x) for x in best]}")
+    print(f"optimised gains: {og._gains_record(best)}")
     print(f"wrote {args.out}/swivel_gains.json ({metrics['wall_time_s']:.0f} s)")
     return 0
 
@@ -210,4 +224,8 @@ def register(sub) -> None:
                    help="Nelder-Mead initial simplex size in log|k| (objective sweep)")
     t.add_argument("--w-settle", type=float, default=10.0,
                    help="weight of the time-outside-the-band term of the sweep cost")
+    t.add_argument("--schedule", type=float, nargs=2, metavar=("LO", "HI"), default=None,
+                   help="search swivel gains scheduled on the tilt (bend_swivel.ScheduledSwivel) "
+                        "with blend edges LO..HI deg, starting from the hand-tuned set near "
+                        "upright and (1, 8, 24, -3) far from it; searched: k1..k3 of both sets")
     t.set_defaults(func=_tune_swivel)

@@ -57,6 +57,7 @@ __all__ = [
     "blend_gains",
     "without_plane_term",
     "SwivelModel",
+    "load_swivel_schedule",
     "swivel_model",
     "swivel_pole_placement",
     "swivel_poles",
@@ -150,6 +151,32 @@ def load_swivel_gains(path="balancer3d", table: str = "swivel_optimised") -> Swi
     schema = {k: Field("any", f"swivel gain {k} of (5.35)") for k in SwivelGains._fields}
     vals = validate_table(data[table], schema, f"{path} [{table}]")
     return SwivelGains(**{k: jnp.asarray(v) for k, v in vals.items()})
+
+
+def load_swivel_schedule(path="balancer3d", table: str = "swivel_scheduled") -> ScheduledSwivel:
+    """Read a :class:`ScheduledSwivel` from a TOML table with fields ``near_k1`` … ``near_k4``,
+    ``far_k1`` … ``far_k4``, ``gamma_lo_deg`` and ``gamma_hi_deg`` (e.g. the
+    ``[swivel_scheduled]`` set that ``jaxbal tune-swivel --schedule`` found, committed in
+    ``configs/balancer3d.toml``).
+
+    Raises:
+        ConfigError: naming the file, table and field of a missing, unknown or bad entry,
+            or edges outside ``0 <= gamma_lo_deg < gamma_hi_deg <= 90``.
+    """
+    data = read_toml(path)
+    if table not in data or not isinstance(data[table], dict):
+        raise ConfigError(f"{path}: no table [{table}]")
+    schema = {f"{s}_{k}": Field("any", f"swivel gain {k} of the {s} set")
+              for s in ("near", "far") for k in SwivelGains._fields}
+    schema["gamma_lo_deg"] = Field("nonnegative", "tilt up to which the near set acts, deg")
+    schema["gamma_hi_deg"] = Field("positive", "tilt from which the far set acts, deg")
+    vals = validate_table(data[table], schema, f"{path} [{table}]")
+    near, far = (SwivelGains(*(jnp.asarray(vals[f"{s}_{k}"]) for k in SwivelGains._fields))
+                 for s in ("near", "far"))
+    try:
+        return scheduled(near, far, vals["gamma_lo_deg"], vals["gamma_hi_deg"])
+    except ValueError as exc:
+        raise ConfigError(f"{path} [{table}]: {exc}") from None
 
 
 def constant(psi_d, theta_d=0.0) -> Callable:

@@ -321,7 +321,35 @@ def sweep_cost(p: b3.Params, gains: bs.SwivelGains, batch: Scenario, *, dt: floa
     return jnp.mean(c) + w_settle * settle, jnp.mean(c), settle, bad
 
 
-def search_swivel(p: b3.Params, start: bs.SwivelGains, batch: Scenario, *, steps: int = 25,
+def _search_vector(start):
+    """``(w0, to_gains)`` for :func:`search_swivel`: the searched vector is ``log |k|`` of k1, k2,
+    k3, k4 for constant gains, and of the ``near`` and ``far`` sets' k1, k2, k3 for a
+    :class:`~jaxbal.control.bend_swivel.ScheduledSwivel` (its k4s and blend edges are kept:
+    k4 does not act in straightening, and the edges are a design choice, not a gain). Signs are
+    those of ``start``. ``to_gains`` is traceable."""
+    if isinstance(start, bs.ScheduledSwivel):
+        k = np.array([float(x) for x in (*start.near[:3], *start.far[:3])])
+        if np.any(k == 0.0):
+            raise ValueError(f"search_swivel: schedule gains must be non-zero, got {k.tolist()}")
+        signs = np.sign(k)
+
+        def to_gains(w):
+            g = jnp.asarray(signs) * jnp.exp(w)
+            return start._replace(near=bs.SwivelGains(*g[:3], start.near.k4),
+                                  far=bs.SwivelGains(*g[3:], start.far.k4))
+        return np.log(np.abs(k)), to_gains
+    k = np.array([float(x) for x in start])
+    if np.any(k == 0.0):
+        raise ValueError(f"search_swivel: gains must be non-zero (searched in log|k|), got "
+                         f"{k.tolist()}")
+    signs = np.sign(k)
+
+    def to_gains(w):
+        return bs.SwivelGains(*(jnp.asarray(signs) * jnp.exp(w)))
+    return np.log(np.abs(k)), to_gains
+
+
+def search_swivel(p: b3.Params, start, batch: Scenario, *, steps: int = 25,
                   simplex: float = 0.3, dt: float = 2e-3, T: float = 3.0, save_every: int = 5,
                   weights: CostWeights | None = None, band_deg: float = 2.0,
                   w_settle: float = 10.0, log=print):
@@ -333,25 +361,32 @@ def search_swivel(p: b3.Params, start: bs.SwivelGains, batch: Scenario, *, steps
     tangents blow up), so the search compares cost values only. Each evaluation is one jitted,
     vmapped simulation of the whole batch. The initial simplex is ``start`` and ``start`` with
     one ``log |k_i|`` raised by ``simplex``; each of ``steps`` iterations costs one to six
-    evaluations. The best point never gets worse.
+    evaluations (one to eight for a schedule). The best point never gets worse.
 
-    Returns ``(best gains, history)``; history lists ``(iteration, best cost, best gains)``.
+    ``start`` is a :class:`~jaxbal.control.bend_swivel.SwivelGains` (four searched gains) or a
+    :class:`~jaxbal.control.bend_swivel.ScheduledSwivel` (the six gains k1…k3 of its near and
+    far sets; see :func:`_search_vector`).
+
+    Returns ``(best gains, history)`` (same type as ``start``); history lists ``(iteration,
+    best cost, best gains)`` with the gains as in :func:`_gains_record`.
     """
-    signs = np.sign(np.array([float(x) for x in start]))
-    w0 = np.log(np.abs(np.array([float(x) for x in start])))
+    if steps < 0 or not simplex > 0:
+        raise ValueError(f"search_swivel: steps = {steps} must be >= 0 and simplex = {simplex} "
+                         "positive")
+    w0, to_gains = _search_vector(start)
 
-    def to_gains(w):
-        return bs.SwivelGains(*(jnp.asarray(signs * np.exp(w))))
-
-    jcost = jax.jit(lambda k: sweep_cost(p, bs.SwivelGains(*k), batch, dt=dt, T=T,
+    jcost = jax.jit(lambda w: sweep_cost(p, to_gains(w), batch, dt=dt, T=T,
                                          save_every=save_every, weights=weights,
                                          band_deg=band_deg, w_settle=w_settle)[0])
     n_eval = [0]
 
     def f(w):
         n_eval[0] += 1
-        c = float(jcost(jnp.asarray(signs * np.exp(w))))
+        c = float(jcost(jnp.asarray(w)))
         return c if np.isfinite(c) else float("inf")
+
+    def rec(w):
+        return _gains_record(jax.tree_util.tree_map(float, to_gains(jnp.asarray(w))))
 
     dim = w0.size
     X = [w0] + [w0 + simplex * np.eye(dim)[i] for i in range(dim)]
@@ -360,10 +395,10 @@ def search_swivel(p: b3.Params, start: bs.SwivelGains, batch: Scenario, *, steps
     for it in range(steps):
         order = np.argsort(F, kind="stable")
         X, F = [X[i] for i in order], [F[i] for i in order]
-        history.append((it, F[0], [float(x) for x in to_gains(X[0])]))
+        history.append((it, F[0], rec(X[0])))
         if log:
-            log(f"  iteration {it:3d}: cost {F[0]:.6g}  gains "
-                f"{[round(float(x), 4) for x in to_gains(X[0])]}  ({n_eval[0]} evaluations)")
+            log(f"  iteration {it:3d}: cost {F[0]:.6g}  gains {rec(X[0])}  ({n_eval[0]} "
+                "evaluations)")
         xc = np.mean(X[:-1], axis=0)
         xr = xc + (xc - X[-1])
         fr = f(xr)
@@ -382,8 +417,9 @@ def search_swivel(p: b3.Params, start: bs.SwivelGains, batch: Scenario, *, steps
                 X = [X[0]] + [X[0] + 0.5 * (x - X[0]) for x in X[1:]]
                 F = [F[0]] + [f(x) for x in X[1:]]
     i = int(np.argmin(F))
-    history.append((steps, F[i], [float(x) for x in to_gains(X[i])]))
-    return to_gains(X[i]), history
+    history.append((steps, F[i], rec(X[i])))
+    best = jax.tree_util.tree_map(jnp.asarray, to_gains(jnp.asarray(X[i])))
+    return best, history
 
 
 def paired_outcomes(success, settle, success_ref, settle_ref) -> dict:

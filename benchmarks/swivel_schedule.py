@@ -10,6 +10,9 @@ schedules whose paired median and mean settling-time differences from the hand-t
 <= 0 and <= +5 ms), and re-measures the hand-tuned set, the pick and the committed
 ``[swivel_optimised]`` set on held-out draws with the settling time resolved to the step.
 
+The pick is the starting point of ``jaxbal tune-swivel --schedule 5 20``, which searches the
+schedule's gains (docs/balancer3d.md, "Searched tilt schedule").
+
 Usage: ``python benchmarks/swivel_schedule.py --json out/swivel_schedule.json [--n 300 --seed 0
 --n-check 1000 --check-seed 1000]``; the picture goes next to ``--json`` (``.png``).
 """

@@ -3,8 +3,9 @@
 Figures (thesis ids): fig5.9–fig5.20 the three straightening motions of Table 5.3 (joint angles,
 bend angle psi, tilt angle gamma, balance error X_err), fig5.21–fig5.24 the crouches to
 psi_d = pi/2 in the planes theta_d = pi/6 and pi/3, fig5.25–fig5.26 the crouch–rotate–straighten
-command, ``swivel_compare`` (both swivel gain sets on every case above) and ``anim5`` (a 3D GIF of
-the third straightening). Run: ``python -m experiments.ch5_balancer3d --out DIR [--only IDS]``.
+command, ``swivel_compare`` (both swivel gain sets on every case above), ``anim5`` (a 3D GIF of
+the third straightening), ``swivel_poles`` (the linearised swivel direction) and
+``swivel_schedule`` (the tilt-scheduled gains against the hand-tuned set on 200 fresh starts). Run: ``python -m experiments.ch5_balancer3d --out DIR [--only IDS]``.
 
 Two swivel gain sets are simulated side by side: the hand-tuned set
 (:data:`jaxbal.control.bend_swivel.HAND_TUNED`) and the optimised set read from the
@@ -43,7 +44,8 @@ CHAPTER = "Chapter 5: 3D balancer"
 STRAIGHT_IDS = [f"fig5.{i}" for i in range(9, 21)]
 CROUCH_IDS = [f"fig5.{i}" for i in range(21, 25)]
 ROTATE_IDS = ["fig5.25", "fig5.26"]
-IDS = STRAIGHT_IDS + CROUCH_IDS + ROTATE_IDS + ["swivel_compare", "anim5", "swivel_poles"]
+IDS = STRAIGHT_IDS + CROUCH_IDS + ROTATE_IDS + ["swivel_compare", "anim5", "swivel_poles",
+                                                "swivel_schedule"]
 DT = 1e-3          # RK4 step of the 5 s runs (straightening, crouching)
 DT_LONG = 2e-3     # RK4 step of the 26 s crouch-rotate-straighten run
 POLE = 7.0         # bend law poles at -7, as in chapter 3
@@ -278,6 +280,80 @@ def _swivel_poles(out, p, sets):
                         "it against the full 10-state linearisation)."), chapter=CHAPTER)
 
 
+SCHEDULE_DRAWS = (200, 2000)  # (n, seed) of the demo's check: not the search's (seed 0) nor
+                              # tune-swivel's held-out draws (seed 1000)
+
+
+def _swivel_schedule(out, p):
+    """The committed tilt-scheduled swivel gains (``[swivel_scheduled]``) against the hand-tuned
+    set: the blend of each gain over the tilt, and success and settling on fresh random starts."""
+    try:
+        sch = bs.load_swivel_schedule("balancer3d", "swivel_scheduled")
+    except ConfigError as exc:
+        print(f"swivel_schedule skipped: {exc}")
+        return
+    n, seed = SCHEDULE_DRAWS
+    rob = og.robustness(p, {"hand_tuned": bs.HAND_TUNED, "scheduled": sch}, n=n, seed=seed,
+                        save_every=5)
+    h, s = rob["sets"]["hand_tuned"], rob["sets"]["scheduled"]
+    pr = s["paired"]
+    gam = np.radians(np.linspace(0.0, 45.0, 181))
+    blend = np.array([[float(k) for k in bs.blend_gains(sch, g)] for g in gam])
+    fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(14, 4))
+    for i, (name, c) in enumerate(zip(("k1", "k2", "k3"), ("C0", "C1", "C2"), strict=True)):
+        a1.plot(np.degrees(gam), blend[:, i] / float(bs.HAND_TUNED[i]), color=c,
+                label=f"{name} (hand-tuned {float(bs.HAND_TUNED[i]):g})")
+    a1.axhline(1.0, color="k", lw=0.8, ls=":")
+    for e in (sch.gamma_lo, sch.gamma_hi):
+        a1.axvline(np.degrees(float(e)), color="grey", lw=0.8, ls="--")
+    a1.set_xlabel("|tilt gamma| (deg)")
+    a1.set_ylabel("scheduled gain / hand-tuned gain")
+    a1.set_title("gains of the tilt schedule (C1 blend between the dashed edges)", fontsize=9)
+    a1.legend(fontsize=7)
+    a1.grid(alpha=0.3)
+    g0 = np.degrees(np.abs(rob["draws"]["gamma"]))
+    bins = np.linspace(0.0, 45.0, 10)
+    mid = 0.5 * (bins[1:] + bins[:-1])
+    which = np.clip(np.digitize(g0, bins) - 1, 0, len(mid) - 1)
+    for name, r, mk in (("hand-tuned", h, "o-"), ("scheduled", s, "s-")):
+        rate = [r["success"][which == b].mean() * 100 if (which == b).any() else np.nan
+                for b in range(len(mid))]
+        a2.plot(mid, rate, mk, label=f"{name}: {r['success_rate']:.1%} in all")
+    a2.set_xlabel("initial |tilt| (deg)")
+    a2.set_ylabel("recovered (%)")
+    a2.set_title(f"{n} random starts (seed {seed}), straightening", fontsize=9)
+    a2.legend(fontsize=7)
+    a2.grid(alpha=0.3)
+    both = h["success"] & s["success"]
+    d = s["settle"][both] - h["settle"][both]
+    a3.hist(d * 1e3, bins=30)
+    a3.axvline(0.0, color="k", lw=0.8)
+    a3.set_xlabel("settling time, scheduled minus hand-tuned (ms)")
+    a3.set_ylabel("starts both recover")
+    a3.set_title(f"paired: median {pr['settle_diff_median_s'] * 1e3:+.0f} ms, earlier on "
+                 f"{(d < 0).mean():.0%}, later on {(d > 0).mean():.0%}", fontsize=9)
+    a3.grid(alpha=0.3)
+    fig.tight_layout()
+    metrics = {"success_rate_hand_tuned": h["success_rate"],
+               "success_rate_scheduled": s["success_rate"],
+               "settle_median_hand_tuned_s": h["settle_median_s"],
+               "settle_median_scheduled_s": s["settle_median_s"],
+               "only_scheduled": pr["only_this"], "only_hand_tuned": pr["only_ref"],
+               "mcnemar_p": pr["mcnemar_p"],
+               "settle_paired_median_diff_s": pr["settle_diff_median_s"],
+               "settle_paired_mean_diff_s": pr["settle_diff_mean_s"]}
+    write_result(out, "swivel_schedule", "Tilt-scheduled swivel gains vs hand-tuned",
+                 fig=fig, metrics=metrics,
+                 data={"settle_hand_tuned": h["settle"], "settle_scheduled": s["settle"],
+                       **{f"draw_{k}": v for k, v in rob["draws"].items()}},
+                 config={"scheduled": og._gains_record(sch), "n": n, "seed": seed,
+                         "settle_resolution_s": rob["dt"] * 5, "band_deg": rob["band_deg"]},
+                 notes=("The [swivel_scheduled] gains of configs/balancer3d.toml (found by "
+                        "`jaxbal tune-swivel --schedule 5 20 --steps 40` on 300 starts of seed 0) "
+                        "against the hand-tuned set on fresh starts, both simulated in this run. "
+                        "The 1000-draw comparison is in docs/balancer3d.md."), chapter=CHAPTER)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", required=True)
@@ -464,6 +540,9 @@ def main(argv: list[str] | None = None) -> int:
 
     if not only or "swivel_poles" in only:
         _swivel_poles(out, p, sets)
+
+    if not only or "swivel_schedule" in only:
+        _swivel_schedule(out, p)
 
     if len(names) > 1 and (not only or "swivel_compare" in only):
         flat = {f"{case}.{k}": v for case, mm in compare.items() for k, v in mm.items()}

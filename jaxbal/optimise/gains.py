@@ -20,6 +20,10 @@ cost or of a capped-lean cost, and :func:`search_swivel`, Nelder–Mead on :func
 measures) over a large batch of random starts. Only the second improves the robustness sweep:
 the sweep's failures are all rollouts whose knee folds to ψ ≈ 180° (a singular configuration of
 the double-Cardan knee, where the state blows up), a jump of the cost that gradients do not see.
+:func:`search_swivel` also searches a tilt schedule
+(:class:`~jaxbal.control.bend_swivel.ScheduledSwivel`: k1…k3 of its near and far sets), which is
+what beats the hand-tuned set on both the batch cost and the robustness sweep
+(``jaxbal tune-swivel --schedule LO HI``; docs/balancer3d.md).
 
 :func:`robustness` simulates any number of gain sets on the same random initial conditions
 (success rate and settling time to the upright configuration), so that two sets are compared in

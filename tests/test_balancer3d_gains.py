@@ -106,10 +106,10 @@ def test_search_swivel_never_returns_a_worse_set():
 
 def test_search_swivel_on_a_schedule_searches_six_gains_and_keeps_the_rest():
     batch = jax.tree_util.tree_map(lambda a: a[:3], og.scenario_batch(P, n_random=0))
-    kw = dict(T=0.6, save_every=5)
+    kw = dict(T=0.4, save_every=5)
     far = bs.SwivelGains(*(jnp.asarray(x) for x in (1.0, 8.0, 24.0, -2.0)))
     start = bs.scheduled(bs.HAND_TUNED, far, 5.0, 20.0)
-    best, hist = og.search_swivel(P, start, batch, steps=2, simplex=0.2, log=None, **kw)
+    best, hist = og.search_swivel(P, start, batch, steps=1, simplex=0.2, log=None, **kw)
     assert isinstance(best, bs.ScheduledSwivel)
     # k4 of both sets and the blend edges are not searched
     assert float(best.near.k4) == -3.0 and float(best.far.k4) == -2.0

@@ -5,7 +5,7 @@ bend angle psi, tilt angle gamma, balance error X_err), fig5.21–fig5.24 the cr
 psi_d = pi/2 in the planes theta_d = pi/6 and pi/3, fig5.25–fig5.26 the crouch–rotate–straighten
 command, ``swivel_compare`` (both swivel gain sets on every case above), ``anim5`` (a 3D GIF of
 the third straightening), ``swivel_poles`` (the linearised swivel direction) and
-``swivel_schedule`` (the tilt-scheduled gains against the hand-tuned set on 200 fresh starts). Run: ``python -m experiments.ch5_balancer3d --out DIR [--only IDS]``.
+``swivel_schedule`` (the tilt-scheduled gains against the hand-tuned set on 300 fresh starts). Run: ``python -m experiments.ch5_balancer3d --out DIR [--only IDS]``.
 
 Two swivel gain sets are simulated side by side: the hand-tuned set
 (:data:`jaxbal.control.bend_swivel.HAND_TUNED`) and the optimised set read from the
@@ -280,7 +280,7 @@ def _swivel_poles(out, p, sets):
                         "it against the full 10-state linearisation)."), chapter=CHAPTER)
 
 
-SCHEDULE_DRAWS = (200, 2000)  # (n, seed) of the demo's check: not the search's (seed 0) nor
+SCHEDULE_DRAWS = (300, 2000)  # (n, seed) of the demo's check: not the search's (seed 0) nor
                               # tune-swivel's held-out draws (seed 1000)
 
 

@@ -60,6 +60,16 @@ def test_swivel_schedule_table_loads_and_bad_ones_are_named(tmp_path):
     with pytest.raises(ConfigError, match=r"\[s_missing\]: required field 'gamma_hi_deg'"):
         bs.load_swivel_schedule(bad, "s_missing")
 
+    # what tune-swivel writes reads back exactly (both kinds of table)
+    for name, gains, load in (("t_sched", g, bs.load_swivel_schedule),
+                              ("t_const", bs.HAND_TUNED, bs.load_swivel_gains)):
+        f = tmp_path / f"{name}.toml"
+        f.write_text(src + "\n" + bs.swivel_table_toml(gains, name))
+        back = load(f, name)
+        for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(gains),
+                        strict=True):
+            np.testing.assert_allclose(float(a), float(b), rtol=1e-15)
+
 
 @pytest.mark.slow
 def test_batch_cost_gradient_matches_finite_differences():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 
 
@@ -189,7 +190,11 @@ def _tune_swivel(args) -> int:
               "are different draws from the same distribution: the sweep is held out.",
         chapter="Chapter 5: 3D balancer",
     )
+    table = "swivel_scheduled" if args.schedule is not None else "swivel_optimised"
+    with open(os.path.join(args.out, "swivel_table.toml"), "w") as fh:
+        fh.write(bs.swivel_table_toml(best, table))
     print(f"optimised gains: {og._gains_record(best)}")
+    print(f"wrote {args.out}/swivel_table.toml (the [{table}] table of configs/balancer3d.toml)")
     print(f"wrote {args.out}/swivel_gains.json ({metrics['wall_time_s']:.0f} s)")
     return 0
 

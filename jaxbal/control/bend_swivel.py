@@ -58,6 +58,7 @@ __all__ = [
     "without_plane_term",
     "SwivelModel",
     "load_swivel_schedule",
+    "swivel_table_toml",
     "swivel_model",
     "swivel_pole_placement",
     "swivel_poles",
@@ -177,6 +178,19 @@ def load_swivel_schedule(path="balancer3d", table: str = "swivel_scheduled") -> 
         return scheduled(near, far, vals["gamma_lo_deg"], vals["gamma_hi_deg"])
     except ValueError as exc:
         raise ConfigError(f"{path} [{table}]: {exc}") from None
+
+
+def swivel_table_toml(gains, table: str) -> str:
+    """The TOML table ``[table]`` that :func:`load_swivel_gains` (for :class:`SwivelGains`) or
+    :func:`load_swivel_schedule` (for :class:`ScheduledSwivel`) reads back as ``gains``."""
+    if isinstance(gains, ScheduledSwivel):
+        vals = {f"{s}_{k}": float(v) for s, g in (("near", gains.near), ("far", gains.far))
+                for k, v in zip(SwivelGains._fields, g, strict=True)}
+        vals["gamma_lo_deg"] = float(np.degrees(float(gains.gamma_lo)))
+        vals["gamma_hi_deg"] = float(np.degrees(float(gains.gamma_hi)))
+    else:
+        vals = {k: float(v) for k, v in zip(SwivelGains._fields, gains, strict=True)}
+    return f"[{table}]\n" + "".join(f"{k} = {v!r}\n" for k, v in vals.items())
 
 
 def constant(psi_d, theta_d=0.0) -> Callable:

@@ -135,6 +135,28 @@ def test_search_swivel_on_a_schedule_searches_six_gains_and_keeps_the_rest():
         og.search_swivel(P, bs.scheduled(bs.HAND_TUNED, far._replace(k2=jnp.asarray(0.0)),
                                          5.0, 20.0), batch, steps=1, log=None, **kw)
 
+
+@pytest.mark.slow
+def test_adam_on_a_schedule_never_returns_a_worse_set_and_keeps_the_rest():
+    """Slow (about 1 min alone: the forward-mode gradient of the 3D rollout compiles slowly)."""
+    batch = jax.tree_util.tree_map(lambda a: a[:2], og.scenario_batch(P, n_random=0))
+    kw = dict(T=0.4, save_every=5)
+    far = bs.SwivelGains(*(jnp.asarray(x) for x in (1.0, 8.0, 24.0, -2.0)))
+    start = bs.scheduled(bs.HAND_TUNED, far, 5.0, 20.0)
+    best, hist = og.optimise_swivel(P, start, batch, steps=3, lr=0.05, log=None, **kw)
+    assert isinstance(best, bs.ScheduledSwivel)
+    assert float(best.near.k4) == -3.0 and float(best.far.k4) == -2.0
+    assert float(best.gamma_hi) == float(start.gamma_hi)
+    f = jax.jit(lambda g: og.batch_cost(P, g, batch, **kw)[0])
+    c0, c_best = float(f(start)), float(f(best))
+    np.testing.assert_allclose(hist[0][1], c0, rtol=1e-12)
+    # the returned set is the best one seen, so never worse than the start
+    assert c_best <= c0 + 1e-12
+    np.testing.assert_allclose(c_best, min(h[1] for h in hist), rtol=1e-12)
+    # the signs of every searched gain are those of the start
+    assert all(np.sign(float(a)) == np.sign(float(b)) for a, b in
+               zip(jax.tree_util.tree_leaves(best), jax.tree_util.tree_leaves(start), strict=True))
+
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason="measured: the optimised set wins on the training batch "
                    "cost (2.762 vs 3.026) and the held-out success rate (71.1 % vs 69.7 %) but "

@@ -70,9 +70,6 @@ def _tune_swivel(args) -> int:
         raise ValueError("--steps and --n-robust must be positive, --n-random not negative")
     if sweep and not args.simplex > 0:
         raise ValueError(f"--simplex must be positive, got {args.simplex}")
-    if args.schedule is not None and not sweep:
-        raise ValueError("--schedule needs --objective sweep (the schedule is searched by "
-                         "Nelder-Mead on the sweep cost)")
     t_start = time.perf_counter()
     p = b3.load_params(args.config)
     batch = og.scenario_batch(p, seed=args.seed, n_random=args.n_random)
@@ -89,7 +86,7 @@ def _tune_swivel(args) -> int:
         best, history = og.search_swivel(p, start, batch, steps=args.steps, simplex=args.simplex,
                                          w_settle=args.w_settle)
     else:
-        best, history = og.optimise_swivel(p, hand, batch, steps=args.steps, lr=args.lr,
+        best, history = og.optimise_swivel(p, start, batch, steps=args.steps, lr=args.lr,
                                            objective=args.objective)
     t_search = time.perf_counter() - t_start
     import jax
@@ -232,5 +229,6 @@ def register(sub) -> None:
     t.add_argument("--schedule", type=float, nargs=2, metavar=("LO", "HI"), default=None,
                    help="search swivel gains scheduled on the tilt (bend_swivel.ScheduledSwivel) "
                         "with blend edges LO..HI deg, starting from the hand-tuned set near "
-                        "upright and (1, 8, 24, -3) far from it; searched: k1..k3 of both sets")
+                        "upright and (1, 8, 24, -3) far from it; searched: k1..k3 of both sets "
+                        "(by Nelder-Mead or Adam, as --objective says)")
     t.set_defaults(func=_tune_swivel)

@@ -220,10 +220,14 @@ def batch_cost(p: b3.Params, gains: bs.SwivelGains, batch: Scenario, *, dt: floa
     return jnp.mean(per), per, bad
 
 
-def optimise_swivel(p: b3.Params, start: bs.SwivelGains, batch: Scenario, *, steps: int = 20,
+def optimise_swivel(p: b3.Params, start, batch: Scenario, *, steps: int = 20,
                     lr: float = 0.1, dt: float = 2e-3, T: float = 3.0, save_every: int = 5,
                     weights: CostWeights | None = None, log=print, objective: str = "default"):
     """Adam on ``log |k_i|`` (signs of ``start`` kept) with forward-mode gradients.
+
+    ``start`` is a :class:`~jaxbal.control.bend_swivel.SwivelGains` or a
+    :class:`~jaxbal.control.bend_swivel.ScheduledSwivel` (then k1…k3 of its near and far sets
+    are optimised, as in :func:`search_swivel`).
 
     The gradient is the batch mean of per-scenario gradients, leaving out (and counting, in the
     log) scenarios that fell or whose gradient is not finite. A step that raises the full cost
@@ -232,11 +236,8 @@ def optimise_swivel(p: b3.Params, start: bs.SwivelGains, batch: Scenario, *, ste
     Returns ``(best gains, history)`` where history lists ``(step, cost, gains)``; the best set
     seen (lowest finite cost) is returned, never a diverged one.
     """
-    signs = jnp.sign(jnp.stack(list(start)))
-    w0 = jnp.log(jnp.abs(jnp.stack(list(start))))
-
-    def to_gains(w):
-        return bs.SwivelGains(*(signs * jnp.exp(w)))
+    w0, to_gains = _search_vector(start)
+    w0 = jnp.asarray(w0)
 
     weights = CostWeights() if weights is None else weights
 
@@ -271,9 +272,10 @@ def optimise_swivel(p: b3.Params, start: bs.SwivelGains, batch: Scenario, *, ste
     for i in range(steps):
         c, g, n_bad = val_grad(w)
         c = float(c)
-        history.append((i, c, [float(x) for x in to_gains(w)]))
+        rec = _gains_record(jax.tree_util.tree_map(float, to_gains(w)))
+        history.append((i, c, rec))
         if log:
-            log(f"  step {i:3d}: cost {c:.6g}  gains {[round(float(x), 4) for x in to_gains(w)]}"
+            log(f"  step {i:3d}: cost {c:.6g}  gains {rec}"
                 f"  ({int(n_bad)} scenario gradients left out, lr {lr:.3g})")
         if not np.isfinite(c) or not np.all(np.isfinite(np.asarray(g))) or c > best_c:
             # monotone on the full cost (falls included): back to the best point with a
@@ -287,7 +289,7 @@ def optimise_swivel(p: b3.Params, start: bs.SwivelGains, batch: Scenario, *, ste
             best_c, best_w, best_g = c, w, g
         upd, state = opt.update(g, state, w)
         w = optax.apply_updates(w, upd)
-    return to_gains(best_w), history
+    return jax.tree_util.tree_map(jnp.asarray, to_gains(best_w)), history
 
 
 def _scenario_costs(p, gains, sc, dt, T, save_every, w: CostWeights, band):

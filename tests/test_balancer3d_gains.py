@@ -114,11 +114,15 @@ def test_search_swivel_never_returns_a_worse_set():
 
 
 
-def test_search_swivel_on_a_schedule_searches_six_gains_and_keeps_the_rest():
-    batch = jax.tree_util.tree_map(lambda a: a[:3], og.scenario_batch(P, n_random=0))
-    kw = dict(T=0.4, save_every=5)
+def _short_schedule_case(n: int):
+    """The first ``n`` Table 5.3 straightenings on a 0.4 s horizon and a schedule to start from
+    (near = hand-tuned, far with a different k4 so that keeping each k4 is visible)."""
+    batch = jax.tree_util.tree_map(lambda a: a[:n], og.scenario_batch(P, n_random=0))
     far = bs.SwivelGains(*(jnp.asarray(x) for x in (1.0, 8.0, 24.0, -2.0)))
-    start = bs.scheduled(bs.HAND_TUNED, far, 5.0, 20.0)
+    return batch, dict(T=0.4, save_every=5), far, bs.scheduled(bs.HAND_TUNED, far, 5.0, 20.0)
+
+def test_search_swivel_on_a_schedule_searches_six_gains_and_keeps_the_rest():
+    batch, kw, far, start = _short_schedule_case(3)
     best, hist = og.search_swivel(P, start, batch, steps=1, simplex=0.2, log=None, **kw)
     assert isinstance(best, bs.ScheduledSwivel)
     # k4 of both sets and the blend edges are not searched
@@ -139,10 +143,7 @@ def test_search_swivel_on_a_schedule_searches_six_gains_and_keeps_the_rest():
 @pytest.mark.slow
 def test_adam_on_a_schedule_never_returns_a_worse_set_and_keeps_the_rest():
     """Slow (about 1 min alone: the forward-mode gradient of the 3D rollout compiles slowly)."""
-    batch = jax.tree_util.tree_map(lambda a: a[:2], og.scenario_batch(P, n_random=0))
-    kw = dict(T=0.4, save_every=5)
-    far = bs.SwivelGains(*(jnp.asarray(x) for x in (1.0, 8.0, 24.0, -2.0)))
-    start = bs.scheduled(bs.HAND_TUNED, far, 5.0, 20.0)
+    batch, kw, far, start = _short_schedule_case(2)
     best, hist = og.optimise_swivel(P, start, batch, steps=3, lr=0.05, log=None, **kw)
     assert isinstance(best, bs.ScheduledSwivel)
     assert float(best.near.k4) == -3.0 and float(best.far.k4) == -2.0

@@ -121,14 +121,24 @@ def _short_schedule_case(n: int):
     far = bs.SwivelGains(*(jnp.asarray(x) for x in (1.0, 8.0, 24.0, -2.0)))
     return batch, dict(T=0.4, save_every=5), far, bs.scheduled(bs.HAND_TUNED, far, 5.0, 20.0)
 
+
+def _assert_only_k1_to_k3_moved(best, start):
+    """A schedule search returns a schedule whose k4s and blend edges are the start's and
+    whose searched gains kept the start's signs."""
+    assert isinstance(best, bs.ScheduledSwivel)
+    assert float(best.near.k4) == float(start.near.k4)
+    assert float(best.far.k4) == float(start.far.k4)
+    assert float(best.gamma_lo) == float(start.gamma_lo)
+    assert float(best.gamma_hi) == float(start.gamma_hi)
+    assert all(np.sign(float(a)) == np.sign(float(b)) for a, b in
+               zip(jax.tree_util.tree_leaves(best), jax.tree_util.tree_leaves(start), strict=True))
+
+
 def test_search_swivel_on_a_schedule_searches_six_gains_and_keeps_the_rest():
     batch, kw, far, start = _short_schedule_case(3)
     best, hist = og.search_swivel(P, start, batch, steps=1, simplex=0.2, log=None, **kw)
-    assert isinstance(best, bs.ScheduledSwivel)
-    # k4 of both sets and the blend edges are not searched
-    assert float(best.near.k4) == -3.0 and float(best.far.k4) == -2.0
-    assert float(best.gamma_lo) == float(start.gamma_lo)
-    assert float(best.gamma_hi) == float(start.gamma_hi)
+    # k4 of both sets (-3 and -2 here) and the blend edges are not searched
+    _assert_only_k1_to_k3_moved(best, start)
     costs = [h[1] for h in hist]
     assert all(b <= a for a, b in zip(costs[:-1], costs[1:], strict=True))
     f = jax.jit(lambda g: og.sweep_cost(P, g, batch, **kw)[0])
@@ -145,18 +155,13 @@ def test_adam_on_a_schedule_never_returns_a_worse_set_and_keeps_the_rest():
     """Slow (about 1 min alone: the forward-mode gradient of the 3D rollout compiles slowly)."""
     batch, kw, far, start = _short_schedule_case(2)
     best, hist = og.optimise_swivel(P, start, batch, steps=3, lr=0.05, log=None, **kw)
-    assert isinstance(best, bs.ScheduledSwivel)
-    assert float(best.near.k4) == -3.0 and float(best.far.k4) == -2.0
-    assert float(best.gamma_hi) == float(start.gamma_hi)
+    _assert_only_k1_to_k3_moved(best, start)
     f = jax.jit(lambda g: og.batch_cost(P, g, batch, **kw)[0])
     c0, c_best = float(f(start)), float(f(best))
     np.testing.assert_allclose(hist[0][1], c0, rtol=1e-12)
     # the returned set is the best one seen, so never worse than the start
     assert c_best <= c0 + 1e-12
     np.testing.assert_allclose(c_best, min(h[1] for h in hist), rtol=1e-12)
-    # the signs of every searched gain are those of the start
-    assert all(np.sign(float(a)) == np.sign(float(b)) for a, b in
-               zip(jax.tree_util.tree_leaves(best), jax.tree_util.tree_leaves(start), strict=True))
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason="measured: the optimised set wins on the training batch "

@@ -15,12 +15,18 @@ Usage: ``python benchmarks/launch_search.py --json out/bench_launch.json [--seed
 jitted function, evaluated in chunks of ``--chunk`` hops (one vmap over all N^2 hops at once
 ran for more than 49 min on the 2-core machine without finishing; chunks keep the working set
 in cache), saved as JSON/NPZ and a picture next to ``--json``.
+
+``--box-rate N`` instead measures the baseline's per-draw success rate on N uniform draws in
+the box (chunks of ``--chunk``; seed ``--first-seed`` + 5000, unused by the race): with it the
+median hops of trial and error, and the highest ratio a search can reach that needs two hops
+(its first hop not already a success), follow without running the race (:func:`box_rate`).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import sys
@@ -98,6 +104,129 @@ def hop_map(params, args) -> int:
     return 0
 
 
+def box_rate(params, args) -> int:
+    """Success rate of one trial of the baseline, measured on ``--box-rate N`` box draws.
+
+    A trial of the baseline is one uniform draw in the box; its count of hops to success is
+    geometric with the per-draw success probability ``p`` (within ``--tol`` of the target and
+    rebalancing), so its median over many seeds is the smallest n with 1 - (1 - p)^n >= 1/2.
+    With ``p`` measured on N draws (Wilson 95 % interval) this gives the trial median the race
+    estimates with a few dozen seeds, and the largest ratio any search can reach whose first
+    hop is not already a success: median / 2.
+    """
+    import jax.numpy as jnp
+    import numpy as np
+    from tqdm import tqdm
+
+    from jaxbal.optimise.launch import sample_box
+
+    n = args.box_rate
+    chunk = min(args.chunk, n)
+    batch_fn, _ = make_hop_fn(params, hop_length=args.target)
+    etas = sample_box(np.random.default_rng(args.first_seed + 5000), n)
+    etas_p = np.vstack([etas, np.repeat(etas[-1:], (-n) % chunk, 0)])
+    t0 = time.perf_counter()
+    hl, ok, xi = [], [], []
+    for k in tqdm(range(0, len(etas_p), chunk), desc="box draws", unit="chunk"):
+        s = batch_fn(jnp.asarray(etas_p[k:k + chunk]))
+        hl.append(np.asarray(s["hop_length_m"]))
+        ok.append(np.asarray(s["rebalanced"]))
+        xi.append(np.asarray(s["landing_capture_error_m"]))
+    hl, ok, xi = (np.concatenate(a)[:n] for a in (hl, ok, xi))
+    wall = time.perf_counter() - t0
+    stem = os.path.splitext(os.path.abspath(args.json))[0]
+    np.savez(stem + ".npz", eta=etas, hop_length_m=hl, rebalanced=ok,
+             landing_capture_error_m=xi)
+    plot_box_rate(stem + ".npz", stem + ".png", args.target, args.tol)
+    win = ok & (np.abs(hl - args.target) <= args.tol)
+    k = int(win.sum())
+    p_lo, p_hi = wilson(k, n)
+
+    med = geo_median(k / n)
+    out = {"n_draws": n, "tol_m": args.tol, "target_m": args.target, "wall_s": wall,
+           "successes": k, "rebalanced_fraction": float(ok.mean()),
+           "success_rate": k / n, "success_rate_95ci": [p_lo, p_hi],
+           "trial_median_hops": med,
+           "trial_median_hops_95ci": [geo_median(p_hi), geo_median(p_lo)],
+           "ratio_ceiling_if_gradient_needs_2_hops": med / 2,
+           "ratio_ceiling_95ci": [geo_median(p_hi) / 2, geo_median(p_lo) / 2],
+           "seed": args.first_seed + 5000, "precision": "float64"}
+    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+    with open(args.json, "w") as fh:
+        json.dump(out, fh, indent=2)
+    print(json.dumps(out))
+    return 0
+
+
+def geo_median(p: float) -> float:
+    """Median of the number of draws to the first success, each succeeding with probability p:
+    the smallest n with 1 - (1 - p)^n >= 1/2 (inf for p = 0)."""
+    if not 0.0 <= p <= 1.0:
+        raise ValueError(f"p = {p} is not a probability")
+    if p == 0.0:
+        return math.inf
+    if p == 1.0:
+        return 1
+    n = max(1, math.ceil(math.log(0.5) / math.log1p(-p)))
+    # guard the rounding of the logarithms at the boundary
+    while n > 1 and 1.0 - (1.0 - p) ** (n - 1) >= 0.5:
+        n -= 1
+    while 1.0 - (1.0 - p) ** n < 0.5:
+        n += 1
+    return n
+
+
+def plot_box_rate(npz: str, png: str, target: float, tol: float) -> None:
+    """Picture of the box draws of :func:`box_rate`: the hop-length error of the rebalancing
+    hops (with the +-tol window of the race), and the share of hops that rebalance against the
+    capture-point offset xi at touch-down."""
+    import matplotlib
+    import numpy as np
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = np.load(npz)
+    hl, ok, xi = d["hop_length_m"], d["rebalanced"], d["landing_capture_error_m"]
+    err = (hl - target) * 1e3
+    win = ok & (np.abs(err) <= tol * 1e3)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.2))
+    a1.hist(np.clip(err[ok], -10, 10), bins=np.linspace(-10, 10, 81), color="tab:blue")
+    a1.axvspan(-tol * 1e3, tol * 1e3, color="tab:green", alpha=0.25,
+               label=f"within {tol * 1e3:g} mm: {win.sum()} of {ok.sum()} rebalancing hops")
+    a1.set_xlabel(f"hop length - {target} m (mm), clipped to +-10")
+    a1.set_ylabel("rebalancing hops")
+    a1.set_title(f"{len(hl)} draws in the box: {ok.mean():.1%} rebalance, "
+                 f"{win.mean():.1%} succeed")
+    a1.legend(loc="upper left", fontsize=8)
+    edges = np.linspace(-0.15, 0.1, 26)
+    mid = 0.5 * (edges[1:] + edges[:-1])
+    sel = np.isfinite(xi)
+    cnt, _ = np.histogram(xi[sel], edges)
+    reb, _ = np.histogram(xi[sel & ok], edges)
+    share = np.where(cnt > 0, reb / np.maximum(cnt, 1), np.nan)
+    a2.bar(mid, share, width=0.9 * (edges[1] - edges[0]), color="tab:orange")
+    for x, c in zip(mid, cnt, strict=True):
+        a2.text(x, 1.02, str(c), ha="center", fontsize=6, rotation=90)
+    a2.set_ylim(0, 1.15)
+    a2.set_xlabel("capture-point offset at touch-down $\\xi$ (m)")
+    a2.set_ylabel("share of hops that rebalance")
+    a2.set_title("rebalancing against $\\xi$ (numbers: draws per bin)")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95 % by default)."""
+    p = k / n
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    w = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return max(0.0, c - w), min(1.0, c + w)
+
+
 def median_ratio_ci(gradient_hops, trial_hops, *, n_boot: int = 20000, seed: int = 0,
                     level: float = 0.95):
     """Percentile-bootstrap interval of median(trial) / median(gradient) over the seeds.
@@ -128,11 +257,16 @@ def main(argv=None) -> int:
                     help="launch states refined together by the gradient search")
     ap.add_argument("--batch", type=int, default=32, help="trial-and-error batch per call")
     ap.add_argument("--map", type=int, default=0, help="draw an N x N map instead (N^2 hops)")
-    ap.add_argument("--chunk", type=int, default=256, help="hops per vmapped call in --map")
+    ap.add_argument("--chunk", type=int, default=256,
+                    help="hops per vmapped call in --map and --box-rate")
+    ap.add_argument("--box-rate", type=int, default=0,
+                    help="measure the baseline's per-draw success rate on N box draws instead")
     args = ap.parse_args(argv)
     params, _ = hop.load_params()
     if args.map:
         return hop_map(params, args)
+    if args.box_rate:
+        return box_rate(params, args)
     batch_fn, jac_fn = make_hop_fn(params, hop_length=args.target)
     t0 = time.perf_counter()
     import jax.numpy as jnp

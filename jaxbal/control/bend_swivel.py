@@ -286,6 +286,12 @@ class SwivelModel(NamedTuple):
 def _closed_loop_jacobian(p: b3.Params, psi: float, swivel: SwivelGains, pole: float,
                           theta: float = 0.3) -> np.ndarray:
     """Jacobian of the closed loop (crouched balance at ``psi``, set point ``psi_d = psi``)."""
+    return np.asarray(_closed_loop_jacobian_jnp(p, psi, swivel, pole, theta))
+
+
+def _closed_loop_jacobian_jnp(p: b3.Params, psi, swivel: SwivelGains, pole: float,
+                              theta: float = 0.3):
+    """:func:`_closed_loop_jacobian` as a JAX array (traceable in ``psi`` and ``swivel``)."""
     ctrl = bend_swivel_controller(p, swivel, pole)
     y0 = b3.q_from_plane(p, psi, 0.0, 0.0, theta)
     cmd = constant(psi, theta)(0.0)
@@ -295,7 +301,7 @@ def _closed_loop_jacobian(p: b3.Params, psi: float, swivel: SwivelGains, pole: f
         d = b3.dynamics(p, st, ctrl(0.0, st, cmd))
         return jnp.concatenate([d.q, d.dq])
 
-    return np.asarray(jax.jacfwd(f)(jnp.concatenate([y0, jnp.zeros_like(y0)])))
+    return jax.jacfwd(f)(jnp.concatenate([y0, jnp.zeros_like(y0)]))
 
 
 def swivel_model(p: b3.Params, psi, pole: float = 7.0) -> SwivelModel:
@@ -313,6 +319,18 @@ def swivel_model(p: b3.Params, psi, pole: float = 7.0) -> SwivelModel:
     psi = float(psi)
     if not 0.0 < psi < np.pi:
         raise ValueError(f"psi = {psi} rad: the swivel model needs a bent robot, 0 < psi < pi")
+    try:
+        hash(p)
+        lin = _swivel_linearisation
+    except TypeError:  # array leaves (not a static argument): the same function, eagerly
+        lin = _swivel_linearisation_impl
+    b, jac = lin(p, jnp.asarray(psi), float(pole))
+    lam = np.linalg.eigvals(np.asarray(jac))
+    return SwivelModel(psi, float(np.max(lam.real)) ** 2, float(b))
+
+
+def _swivel_linearisation_impl(p: b3.Params, psi, pole: float):
+    """``b`` of :func:`swivel_model` and the closed loop's Jacobian with the swivel law off."""
     y = b3.q_from_plane(p, psi, 0.0, 0.0, 0.3)
     pl = b3.plane(p, y)
     J = jax.jacfwd(lambda dy: b3.angular_momentum_rates(p, y, dy)[1])(jnp.zeros(5))
@@ -322,10 +340,14 @@ def swivel_model(p: b3.Params, psi, pole: float = 7.0) -> SwivelModel:
         ddy = b3.dynamics(p, b3.State(y, jnp.zeros(5)), jnp.stack([t46, t5])).dq
         return (J @ ddy) @ pl.S
 
-    b = float(jax.jacfwd(dddL_s)(0.0))
+    b = jax.jacfwd(dddL_s)(jnp.asarray(0.0))
     zero = SwivelGains(*(jnp.asarray(0.0),) * 4)
-    lam = np.linalg.eigvals(_closed_loop_jacobian(p, psi, zero, pole))
-    return SwivelModel(psi, float(np.max(lam.real)) ** 2, b)
+    return b, _closed_loop_jacobian_jnp(p, psi, zero, pole)
+
+
+# one compilation per robot and bend pole (both static: Params is a hashable tuple of floats),
+# psi traced: a sweep over psi reuses it (eagerly, the first call took ~20 s of op dispatch)
+_swivel_linearisation = jax.jit(_swivel_linearisation_impl, static_argnums=(0, 2))
 
 
 def swivel_pole_placement(p: b3.Params, psi, poles, k4: float = 0.0,

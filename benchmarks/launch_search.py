@@ -135,6 +135,7 @@ def box_rate(params, args) -> int:
     hl, ok, xi = (np.concatenate(a)[:n] for a in (hl, ok, xi))
     wall = time.perf_counter() - t0
     stem = os.path.splitext(os.path.abspath(args.json))[0]
+    os.makedirs(os.path.dirname(stem), exist_ok=True)
     np.savez(stem + ".npz", eta=etas, hop_length_m=hl, rebalanced=ok,
              landing_capture_error_m=xi)
     plot_box_rate(stem + ".npz", stem + ".png", args.target, args.tol)
@@ -151,7 +152,9 @@ def box_rate(params, args) -> int:
            "ratio_ceiling_if_gradient_needs_2_hops": med / 2,
            "ratio_ceiling_95ci": [geo_median(p_hi) / 2, geo_median(p_lo) / 2],
            "seed": args.first_seed + 5000, "precision": "float64"}
-    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+    from jaxbal.io import to_jsonable
+
+    out = to_jsonable(out)  # no success: the medians are "inf", as jaxbal's JSON writes them
     with open(args.json, "w") as fh:
         json.dump(out, fh, indent=2)
     print(json.dumps(out))

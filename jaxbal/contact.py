@@ -122,9 +122,9 @@ def soft_root(z, eps=0.0):
     z, eps = jnp.asarray(z), jnp.asarray(eps)
     pos = z > 0
     zs = jnp.where(pos, z, jnp.ones_like(z))
-    soft = eps > 0
-    r = jnp.where(soft, zs / jnp.sqrt(zs + jnp.where(soft, eps, 0.0)), jnp.sqrt(zs))
-    return jnp.where(pos, r, jnp.zeros_like(zs))
+    # one formula for both cases (z / sqrt(z) is sqrt(z) to rounding): a single square root,
+    # and no branch on eps, which is a traced leaf when the contact constants are swept
+    return jnp.where(pos, zs / jnp.sqrt(zs + eps), jnp.zeros_like(zs))
 
 
 def safe_norm(x, axis=-1):

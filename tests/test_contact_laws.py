@@ -132,7 +132,8 @@ def test_friction_continuous_across_stick_slip_boundary():
 
 def test_soft_root_is_the_square_root_in_the_bulk_with_a_finite_slope_at_touch_down():
     z = jnp.array([-1e-4, 0.0, 1e-6, 7e-4, 2e-3])
-    np.testing.assert_array_equal(C.soft_root(z), C.safe_pow(z, 0.5))
+    # eps = 0 is the square root to rounding (one ulp: z / sqrt(z))
+    np.testing.assert_allclose(C.soft_root(z), C.safe_pow(z, 0.5), rtol=3e-16, atol=0)
     eps = 1e-5
     r = np.asarray(C.soft_root(z, eps))
     np.testing.assert_allclose(r, [0, 0, 1e-6 / math.sqrt(1e-6 + eps), 7e-4 / math.sqrt(7e-4 + eps),

@@ -33,7 +33,7 @@ from jaxbal.robots import hopper2d as hop
 from jaxbal.sim import simulate_balancer2d
 
 __all__ = [
-    "tracking_gains", "tracking_torque", "sine_reference", "LaunchReference",
+    "tracking_gains", "tracking_gains_cs", "tracking_torque", "sine_reference", "LaunchReference",
     "launch_reference", "reference_at", "HopSettings", "HopPhase", "hop_controller",
     "tep", "sigmoid_path",
 ]
@@ -45,6 +45,21 @@ def tracking_gains(body: b2d.Params, q2, pole) -> mom.Gains:
     """Gains of (3.8)/(4.9) at the balanced configuration of knee angle ``q2``: s (s + p)^3."""
     pole = jnp.asarray(pole, dtype=jnp.result_type(float))
     return mom.gains_from_coefficients(body, q2, 3 * pole, 3 * pole**2, pole**3, 0.0 * pole)
+
+
+def tracking_gains_cs(body: b2d.Params, cos_q2, sin_q2, pole):
+    """``(kv, kx, kp)`` of :func:`tracking_gains` from ``cos q2`` and ``sin q2`` (no trig calls).
+
+    (3.13) matched to ``s (s + p)^3``: ``kdd = 3 p a / (g K)``, ``kd = (3 p^2 a - beta) / (g K)``,
+    ``kp = p^3 a / (g K)``, ``kv = c g kdd``, ``kx = c g kd`` with a, K, beta of (3.14).
+    """
+    k = b2d.coefficients(body)
+    t = mom.config_terms_cs(body, cos_q2, sin_q2)
+    inv_gK = 1.0 / (body.g * t.K)
+    kdd = 3.0 * pole * t.a * inv_gK
+    kd = (3.0 * pole**2 * t.a - t.beta) * inv_gK
+    kp = pole**3 * t.a * inv_gK
+    return k.c * body.g * kdd, k.c * body.g * kd, kp
 
 
 def tracking_torque(body: b2d.Params, gains: mom.Gains, state: hop.HopperState, X_d, dX_d, L_d,
@@ -181,6 +196,8 @@ class HopPhase(NamedTuple):
     land_state: jax.Array  # (X, Y, dX, L, q1, q2, dq1, dq2) at touch-down (interpolated)
     obs_prev: jax.Array    # the same quantities at the previous tick
     max_abs_tau: jax.Array  # largest |torque| commanded so far (every tick, after saturation)
+    flight_kv: jax.Array    # gains (kv, kx) of the flight law (4.13), set at the planned lift-off
+    flight_kx: jax.Array
 
 
 def _crossing(y_prev, y, v_prev, v):
@@ -205,7 +222,31 @@ def initial_phase() -> HopPhase:
                     x_land=nan, tep_min=jnp.full((), jnp.inf), eta_actual=jnp.full(4, jnp.nan),
                     contact_lost_launch_s=z, launch_q2=nan, y_prev=z, x_prev=z,
                     vy_switch=nan, land_state=jnp.full(8, jnp.nan), obs_prev=jnp.zeros(8),
-                    max_abs_tau=z)
+                    max_abs_tau=z, flight_kv=z, flight_kx=z)
+
+
+class _ReferenceTable(NamedTuple):
+    """The launch reference as the launch law reads it, one row per sample of the balancing run:
+    ``(X^d, dX^d, L^d)``, the feedforward torque and the gains (kv, kx, kp) of (4.9) at the
+    reference's knee angle."""
+
+    X: jax.Array
+    dX: jax.Array
+    L: jax.Array
+    tau: jax.Array
+    kv: jax.Array
+    kx: jax.Array
+    kp: jax.Array
+
+
+def _reference_table(body: b2d.Params, ref: LaunchReference, pole_track) -> _ReferenceTable:
+    # evaluated once per hop, over the whole balancing run (the launch law then gathers one row
+    # per tick instead of recomputing kinematics and gains of the reference at every tick)
+    q, dq = ref.q, -ref.dq
+    gains = tracking_gains(body, q[:, 1], pole_track)
+    return _ReferenceTable(X=b2d.com_offset(body, q), dX=b2d.com_velocity(body, q, dq),
+                           L=b2d.angular_momentum(body, q, dq), tau=ref.tau, kv=gains.kv,
+                           kx=gains.kx, kp=gains.kp)
 
 
 def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchReference,
@@ -218,28 +259,43 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
     feedforward, which the time-reversed run provides for free, the feedback only corrects
     deviations (on the pinned robot the launch state is then reached with a TEP of ~2 % instead
     of > 50 %). ``feedforward=False`` is the thesis's law.
+
+    The reference's kinematics and launch gains are tabulated once per hop
+    (:func:`reference_at` and :func:`tracking_gains` row by row); the robot's kinematics are
+    evaluated once per tick (:func:`jaxbal.robots.hopper2d.kinematics`) and shared by the
+    phase logic and the three laws.
     """
     body = params.body
+    k = b2d.coefficients(body)
     period = ref.period
     bal_gains = mom.pole_placement(body, 0.0, settings.pole_balance)
+    table = _reference_table(body, ref, settings.pole_track)
+    n_ref = ref.q.shape[0]
+    eta_d = settings.eta_d
+    inv_den = 1.0 / jnp.where(jnp.abs(eta_d) > 1e-12, jnp.abs(eta_d), 1.0)  # of tep()
 
     def controller(t, x: hop.HopperState, c: HopPhase, args):
         y = x.q[1]
         in_contact = y < 0
         eta = jnp.concatenate([x.q[2:], x.dq[2:]])
+        kin = hop.kinematics(body, x.q, x.dq)
+        vG = x.dq[:2] + jnp.stack([kin.dX, kin.dY])
         # ---- phase transitions
         launching = c.phase == PHASE_LAUNCH
         start_flight = launching & (t >= ref.duration - 0.5 * period)
-        vG = hop.com_velocity(body, x.q, x.dq)
         T_H = jnp.maximum(2.0 * vG[1] / body.g, 0.05)
+        # the flight law's gains at the knee angle of the planned lift-off (4.13)
+        kv_fl, kx_fl, _ = tracking_gains_cs(body, kin.cos2, kin.sin2, settings.pole_flight)
         c = c._replace(
+            flight_kv=jnp.where(start_flight, kv_fl, c.flight_kv),
+            flight_kx=jnp.where(start_flight, kx_fl, c.flight_kx),
             t_switch=jnp.where(start_flight, t, c.t_switch),
             x_switch=jnp.where(start_flight, x.q[0], c.x_switch),
             T_H=jnp.where(start_flight, T_H, c.T_H),
             launch_q2=jnp.where(start_flight, x.q[3], c.launch_q2),
             vy_switch=jnp.where(start_flight, vG[1], c.vy_switch),
         )
-        tep_now = tep(eta, settings.eta_d)
+        tep_now = jnp.sum(jnp.abs(eta - eta_d) * inv_den)
         better = launching & (tep_now < c.tep_min)
         c = c._replace(tep_min=jnp.where(better, tep_now, c.tep_min),
                        eta_actual=jnp.where(better, eta, c.eta_actual),
@@ -253,10 +309,7 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
                        t_liftoff=jnp.where(lift, t_cross, c.t_liftoff),
                        x_liftoff=jnp.where(lift, x_cross, c.x_liftoff))
         land = (c.phase == PHASE_FLIGHT) & c.airborne & in_contact
-        land_now = jnp.concatenate([
-            hop.com_offset(body, x.q)[:2],
-            jnp.stack([hop.com_offset_rate(body, x.q, x.dq)[0],
-                       hop.momentum_about_foot(body, x.q, x.dq)]), x.q[2:], x.dq[2:]])
+        land_now = jnp.concatenate([jnp.stack([kin.X, kin.Y, kin.dX, kin.L]), x.q[2:], x.dq[2:]])
         # interpolated to the touch-down instant like x_land: recorded at the tick, the
         # capture error would jump by its rate times the period each time the impact moves
         # past a tick, and its exact derivative would miss those jumps
@@ -268,21 +321,27 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
         phase = jnp.where(start_flight, PHASE_FLIGHT, jnp.where(land, PHASE_BALANCE, c.phase))
         c = c._replace(phase=phase.astype(jnp.int32))
         # ---- the three laws
-        q_ref, _, X_d, dX_d, L_d, tau_ref = reference_at(body, ref, t)
-        tau_launch = tracking_torque(body, tracking_gains(body, q_ref[1], settings.pole_track),
-                                     x, X_d, dX_d, L_d)
+        # launch (4.9) on the tabulated reference (index as in reference_at)
+        i = jnp.round(t / period).astype(jnp.int32)
+        j = jnp.clip(ref.k_cut - i, 0, n_ref - 1)
+        row = jax.tree_util.tree_map(lambda a: a[j], table)
+        tau_launch = (-row.kv * (kin.dX - row.dX) - row.kx * (kin.X - row.X)
+                      + row.kp * (kin.L - row.L))
         if feedforward:
-            tau_launch = tau_launch + tau_ref
+            tau_launch = tau_launch + row.tau
+        # flight (4.13): the foot path (4.11) with the gains at the knee angle of the lift-off
         tf = t - c.t_switch
         x_d, dx_d = sigmoid_path(jnp.where(jnp.isfinite(tf), tf, 0.0), settings.hop_length,
                                  jnp.where(jnp.isfinite(c.T_H), c.T_H, 1.0))
-        XG, dXG = hop.com(body, x.q)[0], vG[0]
-        fl_gains = tracking_gains(body, jnp.where(jnp.isfinite(c.launch_q2), c.launch_q2, 0.0),
-                                  settings.pole_flight)
-        tau_flight = tracking_torque(body, fl_gains, x, XG - (c.x_switch + x_d), dXG - dx_d,
-                                     0.0, use_momentum=False)
-        s_bal = b2d.State(q=x.q[2:], dq=x.dq[2:])
-        tau_bal = mom.torque_311(body, bal_gains, s_bal)
+        XG, dXG = x.q[0] + kin.X, vG[0]
+        tau_flight = (-c.flight_kv * (kin.dX - (dXG - dx_d))
+                      - c.flight_kx * (kin.X - (XG - (c.x_switch + x_d))))
+        # balance (3.11) at the upright set-point: dL = -c g X, ddL = -c g dX (3.5)-(3.6),
+        # L about the foot (= (3.4) when the foot is at rest)
+        L_rel = kin.L - k.c * (kin.X * x.dq[1] - kin.Y * x.dq[0])
+        tau_bal = (bal_gains.kdd * (-k.c * body.g * kin.dX) + bal_gains.kd * (-k.c * body.g * kin.X)
+                   + bal_gains.kp * L_rel + bal_gains.ks * (bal_gains.q2d - x.q[3])
+                   + k.c5 * body.g * kin.cos12)
         tau = jnp.where(c.phase == PHASE_LAUNCH, tau_launch,
                         jnp.where(c.phase == PHASE_FLIGHT, tau_flight, tau_bal))
         tau = jnp.clip(tau, -params.tau_max, params.tau_max)

@@ -37,6 +37,7 @@ __all__ = [
     "ConfigTerms",
     "Gains",
     "config_terms",
+    "config_terms_cs",
     "place_poles",
     "pole_placement",
     "check_request",
@@ -77,10 +78,21 @@ class Gains(NamedTuple):
 
 def config_terms(p: b2d.Params, q2d) -> ConfigTerms:
     """a, K, beta, gamma1, gamma2 of (3.14) at the balanced configuration for ``q2d``."""
+    return config_terms_cs(p, jnp.cos(q2d), jnp.sin(q2d))
+
+
+def config_terms_cs(p: b2d.Params, cos_q2d, sin_q2d) -> ConfigTerms:
+    """:func:`config_terms` from ``cos q2d`` and ``sin q2d``, without a trigonometric call.
+
+    The balanced ``q1d`` of (3.10) is the angle of the vector ``(c5 sin q2d, c4 + c5 cos q2d)``,
+    so ``sin q1d`` and ``sin(q1d + q2d)`` follow from that vector's components and length.
+    """
     k = b2d.coefficients(p)
-    q1d = b2d.balanced_q1(p, q2d)
-    c2d = jnp.cos(q2d)
-    s1, s12 = jnp.sin(q1d), jnp.sin(q1d + q2d)
+    c2d, s2d = cos_q2d, sin_q2d
+    nx, ny = k.c5 * s2d, k.c4 + k.c5 * c2d
+    inv_r = 1.0 / jnp.sqrt(nx * nx + ny * ny)
+    s1 = ny * inv_r                         # sin q1d
+    s12 = (ny * c2d + nx * s2d) * inv_r     # sin(q1d + q2d)
     a = k.c1 * k.c2 - (k.c3 * c2d) ** 2
     K = k.c4 * s1 * (k.c2 + k.c3 * c2d) - k.c5 * s12 * (k.c1 + k.c3 * c2d)
     beta = p.g * (k.c3 * k.c5 * c2d * s12 - k.c2 * k.c4 * s1)
@@ -170,8 +182,11 @@ def gains_from_coefficients(p: b2d.Params, q2d, s3, s2, s1, s0) -> Gains:
 
 
 def _gains_from_coeffs(p, q2d, s3, s2, s1, s0) -> Gains:
+    return _gains_from_terms(p, q2d, config_terms(p, q2d), s3, s2, s1, s0)
+
+
+def _gains_from_terms(p, q2d, t: ConfigTerms, s3, s2, s1, s0) -> Gains:
     k = b2d.coefficients(p)
-    t = config_terms(p, q2d)
     gK = p.g * t.K
     ks = t.a * s0 / t.gamma2
     kdd = t.a * s3 / gK

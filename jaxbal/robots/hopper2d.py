@@ -25,8 +25,9 @@ from jaxbal.robots import balancer2d as b2d
 
 __all__ = [
     "HopperParams", "HopperState", "load_params", "mass_matrix", "bias_forces",
-    "contact_forces", "dynamics", "com", "com_velocity", "com_offset", "com_offset_rate",
-    "momentum_about_foot", "momentum_about_com", "energy", "stance_state",
+    "contact_forces", "dynamics", "dynamics_matrix_form", "com", "com_velocity", "com_offset",
+    "com_offset_rate", "Kinematics", "kinematics", "momentum_about_foot", "momentum_about_com",
+    "energy", "stance_state",
 ]
 
 
@@ -138,12 +139,106 @@ def contact_forces(params: HopperParams, state: HopperState):
 
 
 def dynamics(params: HopperParams, state: HopperState, tau) -> HopperState:
-    """State derivative under knee torque ``tau`` (not saturated here)."""
+    """State derivative under knee torque ``tau`` (not saturated here): (4.1)–(4.4), (4.7)–(4.8).
+
+    Solved in closed form by block elimination. The inertia matrix of (4.1)–(4.4) is
+    ``M = [[c I, A], [A^T, D]]`` with ``A = [[a, e], [b, f]]``, ``a = -(c4 s1 + c5 s12)``,
+    ``b = c4 c1 + c5 c12``, ``e = -c5 s12``, ``f = c5 c12`` and ``D`` the balancer's 2x2 matrix of
+    (3.1)–(3.2); with ``r = (f_x, f_y, 0, tau) - h`` the joint accelerations solve the 2x2 system
+    ``S ddq_j = r_j - A^T r_f / c`` with the Schur complement ``S = D - A^T A / c`` (the inertia
+    of the joints with the CoM free, positive definite), and the foot's follow from
+    ``c ddq_f = r_f - A ddq_j``. :func:`mass_matrix` and :func:`bias_forces` give the same
+    terms in matrix form (the tests check that both agree). The angles enter through
+    ``sin``/``cos`` of ``q1`` and ``q2`` only (``q1 + q2`` by the angle-sum identities), taken in
+    one vectorised call (``cos x = sin(x + pi / 2)``).
+    """
+    body = params.body
+    k = b2d.coefficients(body)
+    q, dq = state.q, state.dq
+    q1, q2 = q[..., 2], q[..., 3]
+    d1, d2 = dq[..., 2], dq[..., 3]
+    f_n, f_t, du = ground_contact_planar(params.contact, -q[..., 1], -dq[..., 1], dq[..., 0],
+                                         state.u)
+    sv = jnp.sin(jnp.stack([q1, q2, q1 + 0.5 * jnp.pi, q2 + 0.5 * jnp.pi], -1))
+    s1, s2, c1, c2 = sv[..., 0], sv[..., 1], sv[..., 2], sv[..., 3]
+    c12 = c1 * c2 - s1 * s2
+    s12 = s1 * c2 + c1 * s2
+    g = body.g
+    d12 = d1 + d2
+    # A's entries (the foot-joint coupling) and D's
+    a = -(k.c4 * s1 + k.c5 * s12)
+    b = k.c4 * c1 + k.c5 * c12
+    e = -k.c5 * s12
+    f = k.c5 * c12
+    m34 = k.c2 + k.c3 * c2
+    m33 = k.c1 + m34 + k.c3 * c2
+    # r = generalised forces minus h(q, dq) of (4.1)-(4.4)
+    r0 = f_t + k.c4 * c1 * d1 * d1 + k.c5 * c12 * d12 * d12
+    r1 = f_n + k.c4 * s1 * d1 * d1 + k.c5 * s12 * d12 * d12 - k.c * g
+    r2 = k.c3 * s2 * d2 * (2.0 * d1 + d2) - g * b
+    r3 = tau - k.c3 * s2 * d1 * d1 - k.c5 * g * c12
+    ic = 1.0 / k.c
+    s11 = m33 - (a * a + b * b) * ic
+    s12_ = m34 - (a * e + b * f) * ic
+    s22 = k.c2 - (e * e + f * f) * ic
+    g1 = r2 - (a * r0 + b * r1) * ic
+    g2 = r3 - (e * r0 + f * r1) * ic
+    det = s11 * s22 - s12_ * s12_
+    dd1 = (s22 * g1 - s12_ * g2) / det
+    dd2 = (s11 * g2 - s12_ * g1) / det
+    ddx = (r0 - a * dd1 - e * dd2) * ic
+    ddy = (r1 - b * dd1 - f * dd2) * ic
+    return HopperState(q=dq, dq=jnp.stack([ddx, ddy, dd1, dd2], -1), u=du)
+
+
+def dynamics_matrix_form(params: HopperParams, state: HopperState, tau) -> HopperState:
+    """:func:`dynamics` by a general linear solve of :func:`mass_matrix` (the reference form)."""
     f_x, f_y, du = contact_forces(params, state)
     rhs = jnp.stack([f_x, f_y, jnp.zeros_like(f_x), jnp.asarray(tau) + 0 * f_x], -1)
     rhs = rhs - bias_forces(params.body, state.q, state.dq)
     ddq = jnp.linalg.solve(mass_matrix(params.body, state.q), rhs[..., None])[..., 0]
     return HopperState(q=state.dq, dq=ddq, u=du)
+
+
+class Kinematics(NamedTuple):
+    """What the controllers read off a state: the CoM offset ``(X, Y)`` from the foot, its
+    rate ``(dX, dY)``, the angular momentum ``L`` about the foot point, and the trigonometric
+    terms the laws reuse: ``cos(q1 + q2)`` (gravity compensation of (3.11)), ``cos q2``, ``sin q2``
+    (the gains of (4.9) at the current knee angle)."""
+
+    X: jnp.ndarray
+    Y: jnp.ndarray
+    dX: jnp.ndarray
+    dY: jnp.ndarray
+    L: jnp.ndarray
+    cos12: jnp.ndarray
+    cos2: jnp.ndarray
+    sin2: jnp.ndarray
+
+
+def kinematics(body: b2d.Params, q, dq) -> Kinematics:
+    """:func:`com_offset`, :func:`com_offset_rate` and :func:`momentum_about_foot` at once.
+
+    One set of ``sin``/``cos`` of ``q1`` and ``q2`` is shared by all of them (``q1 + q2`` by the
+    angle-sum identities), in the form :func:`dynamics` uses.
+    """
+    k = b2d.coefficients(body)
+    q1, q2 = q[..., 2], q[..., 3]
+    d1, d2 = dq[..., 2], dq[..., 3]
+    sv = jnp.sin(jnp.stack([q1, q2, q1 + 0.5 * jnp.pi, q2 + 0.5 * jnp.pi], -1))
+    s1, s2, c1, c2 = sv[..., 0], sv[..., 1], sv[..., 2], sv[..., 3]
+    c12 = c1 * c2 - s1 * s2
+    s12 = s1 * c2 + c1 * s2
+    d12 = d1 + d2
+    ic = 1.0 / k.c
+    X = (k.c4 * c1 + k.c5 * c12) * ic
+    Y = (k.c4 * s1 + k.c5 * s12) * ic
+    dX = -(k.c4 * s1 * d1 + k.c5 * s12 * d12) * ic
+    dY = (k.c4 * c1 * d1 + k.c5 * c12 * d12) * ic
+    m34 = k.c2 + k.c3 * c2
+    L_rel = (k.c1 + m34 + k.c3 * c2) * d1 + m34 * d2      # (3.4)
+    L = L_rel + k.c * (X * dq[..., 1] - Y * dq[..., 0])
+    return Kinematics(X=X, Y=Y, dX=dX, dY=dY, L=L, cos12=c12, cos2=c2, sin2=s2)
 
 
 def com_offset(body: b2d.Params, q) -> jnp.ndarray:

@@ -148,6 +148,18 @@ def hop_figures(out):
         "hops_simulated": res.hops_simulated, "search_wall_time_s": search_s,
         "landing_time_s": summ["landing_time_s"],
         "contact_lost_in_launch_s": summ["contact_lost_in_launch_s"]}
+    # step-size study of the thesis's hop at the configured step h, h/2 and h/4
+    study = []
+    for div in (1, 2, 4):
+        h_i = sim["h"] / div
+        f_i = jax.jit(lambda eta, h_i=h_i: hop_summary(P, simulate_hop(
+            P, default_settings(eta_d=eta, hop_length=L_H, pole_balance=5.0), h=h_i,
+            period=sim["period"], save_every=100, checkpoint=False, launch_duration=DUR)))
+        s_i = _np(f_i(jnp.asarray(THESIS_ETA)))
+        study.append({"h_s": h_i, **{k: s_i[k] for k in (
+            "hop_length_m", "landing_capture_error_m", "final_foot_x_m", "flight_duration_s",
+            "rebalanced")}})
+    record["step_study"] = study
     Path(out).mkdir(parents=True, exist_ok=True)
     (Path(out) / "hop.json").write_text(json.dumps(to_jsonable(record), indent=2))
 
@@ -267,10 +279,16 @@ def hop_figures(out):
             a.axvline(tt, color="grey", lw=0.8)
         a.grid(alpha=0.3)
     a1.set_title("CoM velocity and knee torque over the whole hop")
+    steps = {f"step_study_{k}_h{d}": study[i][k] for i, d in enumerate(("", "_over_2", "_over_4"))
+             for k in ("hop_length_m", "landing_capture_error_m", "rebalanced")}
     save("fig4.8", "Velocity of the CoM and control torque during a complete hop", fig,
          {"max_abs_torque_nm": summ["max_abs_torque_nm"], "rebalanced": summ["rebalanced"],
-          "final_q": summ["final_q"]},
-         notes=f"Torque limit {P.tau_max:g} N m.")
+          "final_q": summ["final_q"], **steps},
+         notes=(f"Torque limit {P.tau_max:g} N m. Step-size study (thesis launch state): hop "
+                "length, landing capture error and rebalanced at h = "
+                f"{sim['h']:g} s, h/2 and h/4 (step_study_*; hop.json 'step_study'): hop length "
+                f"{study[0]['hop_length_m']:.6f} / {study[1]['hop_length_m']:.6f} / "
+                f"{study[2]['hop_length_m']:.6f} m."))
     _animate(out, body, t, q, fy, fx)
     _thesis_eta_sweep(out, P, sim, THESIS_ETA, DUR, save)
     _launch_duration_sweep(P, sim, THESIS_ETA, L_H, DUR, save)

@@ -10,6 +10,7 @@ parameters.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax
@@ -32,7 +33,7 @@ class HopRun(NamedTuple):
     settings: hc.HopSettings
 
 
-def default_settings(eta_d=THESIS_ETA, hop_length=0.5, pole_track=20.0, pole_balance=7.0,
+def default_settings(eta_d=THESIS_ETA, hop_length=0.5, pole_track=20.0, pole_balance=5.0,
                      pole_reference=5.0, pole_flight=7.0):
     """Reference parameters of a hop (:class:`jaxbal.control.hopping.HopSettings`).
 
@@ -45,8 +46,11 @@ def default_settings(eta_d=THESIS_ETA, hop_length=0.5, pole_track=20.0, pole_bal
       both (docs/hopper.md). Stiffer tracking keeps the launch closer to its reference through
       the loss of contact in the crouch.
     * ``pole_flight`` = 7: the flight law (4.13).
-    * ``pole_balance``: the landing's balance law (3.11); ``pole_reference``: the balancing run
-      that makes the launch reference (§4.2.2).
+    * ``pole_balance`` = 5: the landing's balance law (3.11) (the hop of ``hop.json``);
+      ``pole_reference`` = 5: the balancing run that makes the launch reference (§4.2.2).
+
+    With these settings and no step arguments, :func:`simulate_hop` gives the thesis's hop of
+    the report (``hop.json``).
     """
     f = jnp.result_type(float)
     for name, v in (("pole_track", pole_track), ("pole_balance", pole_balance),
@@ -60,11 +64,39 @@ def default_settings(eta_d=THESIS_ETA, hop_length=0.5, pole_track=20.0, pole_bal
                           pole_flight=jnp.asarray(pole_flight, f))
 
 
-def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=1e-4, period=1e-4,
+def _step_defaults(h, period, launch_duration="config"):
+    cfg = hop.simulation_settings()
+    h = cfg["h"] if h is None else h
+    period = cfg["period"] if period is None else period
+    if isinstance(launch_duration, str):
+        if launch_duration != "config":
+            raise ValueError(f"launch_duration = {launch_duration!r}: pass seconds, None (the "
+                             "data-dependent cut) or 'config'")
+        launch_duration = cfg["launch_duration"]
+    try:
+        h, period = float(h), float(period)
+    except (TypeError, ValueError):
+        raise ValueError(f"h = {h!r} and period = {period!r} must be numbers of seconds (static "
+                         "step sizes, not traced values)") from None
+    for name, v in (("h", h), ("period", period)):
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{name} = {v!r} s must be a positive, finite step")
+    n_sub = period / h
+    if abs(n_sub - round(n_sub)) > 1e-9 or round(n_sub) < 1:
+        raise ValueError(f"period = {period} s must be a whole number of substeps h = {h} s")
+    return h, period, launch_duration
+
+
+def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=None, period=None,
                  t_after=2.0, t_balance=None, save_every=1, checkpoint=True,
                  max_launch=3.0, feedforward=True, save_controller=False,
-                 launch_duration=None, from_launch_state=False) -> HopRun:
+                 launch_duration="config", from_launch_state=False) -> HopRun:
     """Simulate one hop: launch (reference duration), then ``t_after`` seconds of flight+balance.
+
+    ``h`` (plant RK4 substep), ``period`` (controller) and ``launch_duration`` default to the
+    converged values of ``configs/hopper2d.toml`` (:func:`jaxbal.robots.hopper2d.
+    simulation_settings`: 5e-5 s, 1e-4 s, 1.6 s); ``launch_duration=None`` cuts the launch
+    reference where the reversed balancing run becomes upright instead (§4.2.2).
 
     The simulated horizon is fixed (``max_launch + t_after``) so that the function can be
     vmapped over launch states; a launch reference longer than ``max_launch`` is cut.
@@ -79,6 +111,7 @@ def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=1e-4, 
     state implies from how well the launch tracking reaches it. (The launch reference is still
     built, and unused, so that both variants share one code path.)
     """
+    h, period, launch_duration = _step_defaults(h, period, launch_duration)
     n_sub = int(round(period / h))
     if launch_duration is not None and not 0 < launch_duration <= max_launch:
         raise ValueError(f"launch_duration = {launch_duration} s must lie in (0, max_launch = "
@@ -108,7 +141,7 @@ def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=1e-4, 
     return HopRun(traj=traj, ref=ref, settings=settings)
 
 
-def continue_hop(params: hop.HopperParams, run: HopRun, t_more: float, *, h=1e-4, period=1e-4,
+def continue_hop(params: hop.HopperParams, run: HopRun, t_more: float, *, h=None, period=None,
                  save_every=1, feedforward=True) -> HopRun:
     """Run ``run`` on for ``t_more`` seconds from its last state and controller state.
 
@@ -116,8 +149,10 @@ def continue_hop(params: hop.HopperParams, run: HopRun, t_more: float, *, h=1e-4
     same hop as one run for ``T + t_more`` (up to the rounding of the sampling instants), so
     a derivative that only needs the first part of the hop (the touch-down) can ride along that
     part alone (:func:`jaxbal.optimise.launch.make_hop_fn`). ``h``, ``period``,
-    ``save_every`` and ``feedforward`` must be those of ``run``.
+    ``save_every`` and ``feedforward`` must be those of ``run`` (``h`` and ``period`` default
+    to the config's, as in :func:`simulate_hop`).
     """
+    h, period, _ = _step_defaults(h, period)
     n_sub = int(round(period / h))
     n_periods = int(round(t_more / period))
     if n_periods < save_every or n_periods % save_every:

@@ -61,14 +61,22 @@ class Trajectory(NamedTuple):
 
 
 def tree_isfinite(tree: PyTree, bound: float = float("inf")) -> jax.Array:
-    """``True`` if every leaf of ``tree`` is finite and no larger than ``bound`` in magnitude."""
-    leaves = jax.tree_util.tree_leaves(tree)
-    ok = jnp.array(True)
-    for leaf in leaves:
-        leaf = jnp.asarray(leaf)
-        ok = ok & jnp.all(jnp.isfinite(leaf))
-        if bound != float("inf"):
-            ok = ok & jnp.all(jnp.abs(leaf) <= bound)
+    """``True`` if every leaf of ``tree`` is finite and no larger than ``bound`` in magnitude.
+
+    One reduction over all leaves (``max |leaf|``, which is NaN if any entry is NaN): this runs
+    at every step of every rollout, where a reduction per leaf and per test would cost more
+    than the step's arithmetic on small states.
+    """
+    leaves = [jnp.ravel(jnp.asarray(leaf)) for leaf in jax.tree_util.tree_leaves(tree)]
+    if not leaves:
+        return jnp.array(True)
+    flat = leaves[0] if len(leaves) == 1 else jnp.concatenate(leaves)
+    if not jnp.issubdtype(flat.dtype, jnp.inexact):
+        flat = flat.astype(jnp.result_type(float))
+    m = jnp.max(jnp.abs(flat)) if flat.size else jnp.zeros((), flat.dtype)
+    ok = m < jnp.inf  # False for inf and for NaN
+    if bound != float("inf"):
+        ok = ok & (m <= bound)
     return ok
 
 

@@ -75,6 +75,47 @@ def test_step_size_is_converged_for_the_hop(good):
     assert abs(float(fine["hop_length_m"]) - float(good["hop_length_m"])) < 1e-4
 
 
+def test_defaults_are_the_converged_reported_hop():
+    """``simulate_hop(P, default_settings())`` with no step arguments is the hop of the report
+    (config step h = 5e-5 s, period 1e-4 s, launch 1.6 s, balance pole 5): the same numbers as
+    the call with every argument spelled out, and a robot that rebalances upright. At h/2 and
+    h/4 the hop length moves by less than 0.1 mm and rebalanced stays (RK4 at the config step
+    is converged); the differences shrink with h."""
+    from jaxbal.hopsim import THESIS_ETA
+
+    assert hop.simulation_settings() == {"h": 5e-5, "period": 1e-4, "launch_duration": 1.6}
+    dflt = jax.tree_util.tree_map(np.asarray, hop_summary(
+        P, jax.jit(lambda: simulate_hop(P, default_settings(), save_every=100))()))
+
+    def explicit(h):
+        s = default_settings(eta_d=jnp.asarray(THESIS_ETA), hop_length=0.5, pole_balance=5.0,
+                             pole_track=20.0)
+        return jax.tree_util.tree_map(np.asarray, hop_summary(P, jax.jit(lambda: simulate_hop(
+            P, s, h=h, period=1e-4, save_every=100, checkpoint=False,
+            launch_duration=1.6))()))
+
+    ref = explicit(5e-5)
+    for k in ("hop_length_m", "final_foot_x_m", "total_slip_m", "flight_duration_s"):
+        assert float(dflt[k]) == pytest.approx(float(ref[k]), abs=1e-12), k
+    assert bool(dflt["rebalanced"]) and abs(float(dflt["final_q"][2]) - np.pi / 2) < 0.02
+    lengths = [float(ref["hop_length_m"])]
+    for h in (2.5e-5, 1.25e-5):
+        s = explicit(h)
+        assert bool(s["rebalanced"])
+        lengths.append(float(s["hop_length_m"]))
+    d1, d2 = abs(lengths[1] - lengths[0]), abs(lengths[2] - lengths[1])
+    assert d1 < 1e-4 and d2 < 1e-4 and d2 < d1
+
+
+def test_step_arguments_are_checked():
+    s = default_settings()
+    for kw, msg in (({"h": 0.0}, "h = 0.0"), ({"period": float("nan")}, "period = nan"),
+                    ({"h": 3e-5}, "whole number of substeps"),
+                    ({"launch_duration": "half"}, "launch_duration")):
+        with pytest.raises(ValueError, match=msg):
+            simulate_hop(P, s, **kw)
+
+
 def test_hop_length_gradient_matches_central_differences():
     """Exactness: inside one smooth piece (eps = 1e-7 rad) the forward-mode derivative is the
     difference quotient to 2 %."""

@@ -295,7 +295,10 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
             launch_q2=jnp.where(start_flight, x.q[3], c.launch_q2),
             vy_switch=jnp.where(start_flight, vG[1], c.vy_switch),
         )
-        tep_now = jnp.sum(jnp.abs(eta - eta_d) * inv_den)
+        # (a sum of four terms written out: a reduction here costs more than the tick's law)
+        tep_now = (jnp.abs(eta[0] - eta_d[0]) * inv_den[0] + jnp.abs(eta[1] - eta_d[1]) * inv_den[1]
+                   + jnp.abs(eta[2] - eta_d[2]) * inv_den[2]
+                   + jnp.abs(eta[3] - eta_d[3]) * inv_den[3])
         better = launching & (tep_now < c.tep_min)
         c = c._replace(tep_min=jnp.where(better, tep_now, c.tep_min),
                        eta_actual=jnp.where(better, eta, c.eta_actual),

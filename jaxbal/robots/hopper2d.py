@@ -14,6 +14,7 @@ which is part of the state.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import NamedTuple
 
@@ -24,8 +25,8 @@ from jaxbal.contact import ContactParams, ground_contact_planar
 from jaxbal.robots import balancer2d as b2d
 
 __all__ = [
-    "HopperParams", "HopperState", "load_params", "mass_matrix", "bias_forces",
-    "contact_forces", "dynamics", "dynamics_matrix_form", "com", "com_velocity", "com_offset",
+    "HopperParams", "HopperState", "load_params", "simulation_settings", "mass_matrix",
+    "bias_forces", "contact_forces", "dynamics", "dynamics_matrix_form", "com", "com_velocity", "com_offset",
     "com_offset_rate", "Kinematics", "kinematics", "momentum_about_foot", "momentum_about_com",
     "energy", "stance_state",
 ]
@@ -67,11 +68,13 @@ _CONTACT = {
 }
 _ACT = {"tau_max": Field("positive", "knee torque limit, N m")}
 _SIM = {"h": Field("positive", "plant RK4 substep, s"),
-        "period": Field("positive", "controller period, s")}
+        "period": Field("positive", "controller period, s"),
+        "launch_duration": Field("positive", "duration of the launch, s")}
 
 
 def load_params(path: str | Path = "hopper2d") -> tuple[HopperParams, dict]:
-    """Read ``configs/hopper2d.toml``: the parameters and the ``[simulation]`` settings."""
+    """Read ``configs/hopper2d.toml``: the parameters and the ``[simulation]`` settings
+    (``h``, ``period``, ``launch_duration``; :func:`simulation_settings`)."""
     data = read_toml(path)
     where = str(path)
     known = {"g", "body", "contact", "actuator", "simulation"}
@@ -83,7 +86,8 @@ def load_params(path: str | Path = "hopper2d") -> tuple[HopperParams, dict]:
     contact = validate_table(data.get("contact"), _CONTACT, f"{where} [contact]",
                              optional={"onset": 0.0, "root_eps": 0.0})
     act = validate_table(data.get("actuator"), _ACT, f"{where} [actuator]")
-    sim = validate_table(data.get("simulation"), _SIM, f"{where} [simulation]")
+    sim = validate_table(data.get("simulation"), _SIM, f"{where} [simulation]",
+                         optional={"launch_duration": 1.6})
     n_sub = sim["period"] / sim["h"]
     if abs(n_sub - round(n_sub)) > 1e-9:
         raise ConfigError(f"{where} [simulation]: period {sim['period']} is not a whole number "
@@ -91,6 +95,19 @@ def load_params(path: str | Path = "hopper2d") -> tuple[HopperParams, dict]:
     params = HopperParams(body=b2d.Params(**body, g=g), contact=ContactParams(**contact),
                           tau_max=act["tau_max"])
     return params, sim
+
+
+@functools.lru_cache(maxsize=None)
+def _default_simulation() -> tuple[tuple[str, float], ...]:
+    return tuple(sorted(load_params()[1].items()))
+
+
+def simulation_settings() -> dict:
+    """The converged step of the hop: the ``[simulation]`` table of ``configs/hopper2d.toml``
+    (``h``, the plant's RK4 substep; ``period``, the controller's; ``launch_duration``), the one
+    place that holds them. :func:`jaxbal.hopsim.simulate_hop` uses it for the step arguments it
+    is not given."""
+    return dict(_default_simulation())
 
 
 def _trig(q):

@@ -173,7 +173,7 @@ def _b3d_workloads(quick):
         z = jnp.zeros(())
         sc = og.Scenario(y0=y0, psi_d=z, theta_d0=z, rate=z, theta_on=z)
         s = og.simulate(p, bs.HAND_TUNED, sc, dt=1e-3, T=5.0, save_every=10)
-        return s.q[-1], s.diverged
+        return s.y[-1], s.diverged
 
     yield "b3d_b1", one, (y1,), 1
     B = 64 if quick else 1000

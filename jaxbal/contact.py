@@ -51,7 +51,9 @@ import math
 from pathlib import Path
 from typing import Mapping, NamedTuple
 
+import jax
 import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
 
 from jaxbal.config import ConfigError, Field, read_toml, validate_table
 
@@ -319,14 +321,90 @@ def ground_contact_3d(p: ContactParams, z, zdot, v_t, u):
     return f_n, f_t, du
 
 
+def _planar_contact(p: ContactParams, z, zdot, v_t, u):
+    f_n = normal_force_new(z, zdot, p.kn, p.dn, root_eps=p.root_eps)
+    f_t, du = friction_1d(z, v_t, u, f_n, p.kt, p.dt, p.mu, p.onset, p.root_eps)
+    return f_n, f_t, du
+
+
+@jax.custom_jvp
 def ground_contact_planar(p: ContactParams, z, zdot, v_t, u):
     """Planar contact (4.7)–(4.8): scalar tangential velocity, deformation and force.
 
     ``z`` is the penetration (``-y`` of the hopper's foot in (4.7)), ``zdot`` its rate.
+    Returns ``(f_n, f_t, du_dt)``: (2.22) with (2.16), and (2.26)–(2.30) as in
+    :func:`friction_1d`.
+
+    Its derivative with respect to ``(z, zdot, v_t, u)`` is written out (a custom JVP): the
+    same derivative that automatic differentiation gives through the guards of the laws, but
+    as a few products of shared terms, so that forward-mode tangents (e.g. ``jax.jacfwd`` over a
+    hop) cost little more than the force itself. Derivatives with respect to the contact
+    constants ``p`` are left to automatic differentiation.
     """
-    f_n = normal_force_new(z, zdot, p.kn, p.dn, root_eps=p.root_eps)
-    f_t, du = friction_1d(z, v_t, u, f_n, p.kt, p.dt, p.mu, p.onset, p.root_eps)
-    return f_n, f_t, du
+    return _planar_contact(p, z, zdot, v_t, u)
+
+
+def _ground_contact_planar_jvp(primals, tangents):
+    p, z, zd, v, u = primals
+    tp, tz, tzd, tv, tu = tangents
+    z, zd, v, u = (jnp.asarray(a) for a in (z, zd, v, u))
+    kn, dn, kt, dt, mu, eps = p.kn, p.dn, p.kt, p.dt, p.mu, p.root_eps
+    # --- primal terms, shared by the value and the tangent
+    pos = z > 0
+    zs = jnp.where(pos, z, jnp.ones_like(z))
+    den = zs + eps
+    rt = jnp.sqrt(den)
+    sz = jnp.where(pos, zs / rt, 0.0)                                  # soft_root (2.16)
+    dsz = jnp.where(pos, (zs + 2.0 * eps) / (2.0 * den * rt), 0.0)    # its d/dz
+    zp = jnp.maximum(z, 0.0)
+    stiff = kn * zp + dn * zd
+    raw = sz * stiff
+    pressing = raw > 0
+    f_n = jnp.where(pressing, raw, 0.0)                                # (2.22)
+    spring = kt * u + dt * v
+    f_stick = -sz * spring                                             # (2.26)
+    mag = jnp.abs(f_stick)
+    limit = mu * f_n
+    in_contact = f_n > 0
+    slipping = in_contact & (mag > limit)
+    mag_s = jnp.where(slipping, mag, 1.0)
+    s = jnp.where(slipping, limit / mag_s, jnp.where(in_contact, 1.0, 0.0))  # (2.29)-(2.30)
+    f_t = s * f_stick
+    on = jnp.asarray(p.onset) > 0
+    onset_s = jnp.where(on, p.onset, 1.0)
+    r_raw = z / onset_s
+    r = jnp.clip(r_raw, 0.0, 1.0)
+    w = jnp.where(on, r * r * (3.0 - 2.0 * r), 1.0)
+    dw = jnp.where(on & (r_raw > 0) & (r_raw < 1), 6.0 * r * (1.0 - r) / onset_s, 0.0)
+    sw = s * w
+    ratio_kd = kt / dt
+    du = sw * v - (1.0 - sw) * ratio_kd * u
+    # --- tangents (directional derivatives) with respect to the state
+    def tan(t):
+        return jnp.zeros_like(z) if type(t) is SymbolicZero else t
+
+    tz, tzd, tv, tu = tan(tz), tan(tzd), tan(tv), tan(tu)
+    dfn = jnp.where(pressing, (dsz * stiff + sz * kn * pos) * tz + sz * dn * tzd, 0.0)
+    dfs = -dsz * spring * tz - sz * (kt * tu + dt * tv)
+    sign = jnp.sign(f_stick)
+    ds = jnp.where(slipping, (mu * dfn - s * sign * dfs) / mag_s, 0.0)
+    dft = ds * f_stick + s * dfs
+    dsw = ds * w + s * dw * tz
+    ddu = dsw * (v + ratio_kd * u) + sw * tv - (1.0 - sw) * ratio_kd * tu
+    out = (f_n, f_t, du)
+    t_out = (dfn, dft, ddu)
+    leaves = jax.tree_util.tree_leaves(tp, is_leaf=lambda x: type(x) is SymbolicZero)
+    if any(type(t) is not SymbolicZero for t in leaves):
+        tp = jax.tree_util.tree_map(
+            lambda t, x: jnp.zeros_like(jnp.asarray(x, dtype=jnp.result_type(float)))
+            if type(t) is SymbolicZero else t, tp, p,
+            is_leaf=lambda x: type(x) is SymbolicZero)
+        _, t_p = jax.jvp(lambda q: _planar_contact(q, z, zd, v, u), (p,), (tp,))
+        t_out = tuple(a + b for a, b in zip(t_out, t_p, strict=True))
+    return out, t_out
+
+
+ground_contact_planar.defjvp(_ground_contact_planar_jvp, symbolic_zeros=True)
 
 
 # --------------------------------------------------------------------------------------------

@@ -52,6 +52,87 @@ def test_equations_4_1_to_4_4_match_the_lagrangian(body):
         np.testing.assert_allclose(hop.bias_forces(body, q, dq), h, rtol=1e-11, atol=1e-11)
 
 
+def _random_states(n, seed=0):
+    rng = np.random.default_rng(seed)
+    q = np.c_[rng.normal(0, 0.1, n), rng.uniform(-2e-3, 1e-3, n), rng.uniform(-10, 10, n),
+              rng.uniform(-10, 10, n)]
+    return (hop.HopperState(jnp.asarray(q), jnp.asarray(rng.normal(0, 3, (n, 4))),
+                            jnp.asarray(rng.normal(0, 1e-4, n))),
+            jnp.asarray(rng.normal(0, 50, n)))
+
+
+def test_closed_form_dynamics_is_the_general_solve_and_calls_no_lapack():
+    """The block-elimination solve of :func:`hopper2d.dynamics` equals ``jnp.linalg.solve`` of
+    the matrix form (values and forward/reverse derivatives, on random states in and out of
+    contact), and its compiled form contains no custom call (no LAPACK per RK4 stage)."""
+    s, tau = _random_states(500)
+    a = jax.vmap(hop.dynamics, (None, 0, 0))(P, s, tau)
+    b = jax.vmap(hop.dynamics_matrix_form, (None, 0, 0))(P, s, tau)
+    scale = 1 + np.abs(np.asarray(b.dq))
+    assert np.max(np.abs(np.asarray(a.dq - b.dq)) / scale) < 1e-10
+    np.testing.assert_array_equal(a.u, b.u)
+
+    def flat(f):
+        def g(x, tau):
+            st = hop.HopperState(x[:4], x[4:8], x[8])
+            d = f(P, st, tau)
+            return jnp.concatenate([d.dq, d.u[None]])
+        return g
+
+    X = jnp.concatenate([s.q, s.dq, s.u[:, None]], 1)[:50]
+    Ja = jax.vmap(jax.jacfwd(flat(hop.dynamics), argnums=(0, 1)))(X, tau[:50])
+    Jb = jax.vmap(jax.jacfwd(flat(hop.dynamics_matrix_form), argnums=(0, 1)))(X, tau[:50])
+    Jr = jax.vmap(jax.jacrev(flat(hop.dynamics), argnums=(0, 1)))(X, tau[:50])
+    for ja, jb, jr in zip(Ja, Jb, Jr, strict=True):
+        sc = 1 + np.abs(np.asarray(jb))
+        assert np.max(np.abs(np.asarray(ja - jb)) / sc) < 1e-8
+        assert np.max(np.abs(np.asarray(jr - ja)) / sc) < 1e-8
+    txt = jax.jit(lambda st, t: hop.dynamics(P, st, t)).lower(
+        jax.tree_util.tree_map(lambda x: x[0], s), tau[0]).compile().as_text()
+    assert "custom-call" not in txt
+    # the matrix form does call LAPACK (the check can fail)
+    txt_b = jax.jit(lambda st, t: hop.dynamics_matrix_form(P, st, t)).lower(
+        jax.tree_util.tree_map(lambda x: x[0], s), tau[0]).compile().as_text()
+    assert "custom-call" in txt_b
+
+
+def test_planar_contact_derivative_is_autodiff_through_the_guards():
+    """The written-out JVP of :func:`jaxbal.contact.ground_contact_planar` equals automatic
+    differentiation of the guarded laws (2.22), (2.26)-(2.30) with both regularisations, in
+    stick, slip, no contact and the onset band; reverse mode and the derivative with respect to a
+    contact constant (D_n) agree too."""
+    from jaxbal import contact as C
+
+    cp = P.contact
+    rng = np.random.default_rng(1)
+    n = 2000
+    X = jnp.asarray(np.c_[rng.uniform(-2e-4, 2e-3, n), rng.normal(0, 0.5, n),
+                          rng.normal(0, 0.3, n), rng.normal(0, 3e-4, n)])
+
+    def f(x):
+        return jnp.stack(C.ground_contact_planar(cp, *x))
+
+    def g(x):
+        return jnp.stack(C._planar_contact(cp, *x))
+
+    np.testing.assert_array_equal(jax.vmap(f)(X), jax.vmap(g)(X))
+    Ja, Jb = jax.vmap(jax.jacfwd(f))(X), jax.vmap(jax.jacfwd(g))(X)
+    sc = 1 + np.abs(np.asarray(Jb))
+    assert np.max(np.abs(np.asarray(Ja - Jb)) / sc) < 1e-9
+    assert np.max(np.abs(np.asarray(jax.vmap(jax.jacrev(f))(X) - Ja)) / sc) < 1e-9
+    # the cases are all present in the sample
+    fn, ft, _ = jax.vmap(g)(X).T
+    z = X[:, 0]
+    assert int(jnp.sum(fn == 0)) > 100 and int(jnp.sum((z > 0) & (z < cp.onset))) > 20
+    slip = (fn > 0) & (jnp.abs(ft) >= cp.mu * fn * (1 - 1e-12))
+    assert int(jnp.sum(slip)) > 50 and int(jnp.sum((fn > 0) & ~slip)) > 50
+    for x in X[:20]:
+        da = jax.jacfwd(lambda d, x=x: jnp.stack(C.ground_contact_planar(cp._replace(dn=d), *x)))(
+            cp.dn)
+        db = jax.jacfwd(lambda d, x=x: jnp.stack(C._planar_contact(cp._replace(dn=d), *x)))(cp.dn)
+        np.testing.assert_allclose(da, db, rtol=1e-12, atol=1e-18)
+
+
 def test_pinned_foot_rows_are_the_balancer():
     # with xdd = ydd = 0, rows 3-4 of (4.1)-(4.4) are (3.1)-(3.2) = (4.5)-(4.6)
     rng = np.random.default_rng(1)

@@ -18,6 +18,7 @@ import functools
 from pathlib import Path
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from jaxbal.config import ConfigError, Field, read_toml, validate_table
@@ -28,7 +29,7 @@ __all__ = [
     "HopperParams", "HopperState", "load_params", "simulation_settings", "mass_matrix",
     "bias_forces", "contact_forces", "dynamics", "dynamics_matrix_form", "com", "com_velocity", "com_offset",
     "com_offset_rate", "Kinematics", "kinematics", "momentum_about_foot", "momentum_about_com",
-    "energy", "stance_state",
+    "energy", "stance_state", "sincos2",
 ]
 
 
@@ -115,6 +116,27 @@ def _trig(q):
     return jnp.cos(q1), jnp.sin(q1), jnp.cos(q1 + q2), jnp.sin(q1 + q2), jnp.cos(q2), jnp.sin(q2)
 
 
+@jax.custom_jvp
+def sincos2(a, b):
+    """``(sin a, sin b, cos a, cos b)`` in one vectorised call (``cos x = sin(x + pi / 2)``).
+
+    Its derivative reuses the four values (``d sin a = cos a da``, ``d cos a = -sin a da``), so a
+    forward-mode tangent costs no further trigonometric call.
+    """
+    sv = jnp.sin(jnp.stack([a, b, a + 0.5 * jnp.pi, b + 0.5 * jnp.pi], -1))
+    # computed once and kept: without the barrier XLA recomputes the sines inside every fusion
+    # that reads them (many, in a forward-mode tangent run)
+    sv = jax.lax.optimization_barrier(sv)
+    return sv[..., 0], sv[..., 1], sv[..., 2], sv[..., 3]
+
+
+@sincos2.defjvp
+def _sincos2_jvp(primals, tangents):
+    sa, sb, ca, cb = sincos2(*primals)
+    ta, tb = tangents
+    return (sa, sb, ca, cb), (ca * ta, cb * tb, -sa * ta, -sb * tb)
+
+
 def mass_matrix(body: b2d.Params, q) -> jnp.ndarray:
     """The 4x4 joint-space inertia matrix of (4.1)–(4.4)."""
     k = b2d.coefficients(body)
@@ -155,6 +177,52 @@ def contact_forces(params: HopperParams, state: HopperState):
     return f_t, f_n, du
 
 
+def _block_solve_impl(c, m44, a, b, e, f, m33, m34, r0, r1, r2, r3):
+    ic = 1.0 / c
+    s11 = m33 - (a * a + b * b) * ic
+    s12 = m34 - (a * e + b * f) * ic
+    s22 = m44 - (e * e + f * f) * ic
+    g1 = r2 - (a * r0 + b * r1) * ic
+    g2 = r3 - (e * r0 + f * r1) * ic
+    det = s11 * s22 - s12 * s12
+    dd1 = (s22 * g1 - s12 * g2) / det
+    dd2 = (s11 * g2 - s12 * g1) / det
+    ddx = (r0 - a * dd1 - e * dd2) * ic
+    ddy = (r1 - b * dd1 - f * dd2) * ic
+    return (ddx, ddy, dd1, dd2), (s11, s12, s22, det)
+
+
+@jax.custom_jvp
+def _block_solve(c, m44, a, b, e, f, m33, m34, r0, r1, r2, r3):
+    """Solve ``M x = r`` for ``M = [[c, 0, a, e], [0, c, b, f], [a, b, m33, m34], [e, f, m34,
+    m44]]`` by block elimination (the 2x2 Schur complement of the foot block, in closed form)."""
+    return _block_solve_impl(c, m44, a, b, e, f, m33, m34, r0, r1, r2, r3)[0]
+
+
+@_block_solve.defjvp
+def _block_solve_jvp(primals, tangents):
+    # d(M^-1 r) = M^-1 (dr - dM x): the same elimination applied to the tangent right-hand side
+    c, m44, a, b, e, f, m33, m34, *_ = primals
+    x, (s11, s12, s22, det) = _block_solve_impl(*primals)
+    dc, dm44, da, db, de, df, dm33, dm34, dr0, dr1, dr2, dr3 = tangents
+    ddx, ddy, dd1, dd2 = x
+    # dM x, row by row (M symmetric)
+    v0 = dc * ddx + da * dd1 + de * dd2
+    v1 = dc * ddy + db * dd1 + df * dd2
+    v2 = da * ddx + db * ddy + dm33 * dd1 + dm34 * dd2
+    v3 = de * ddx + df * ddy + dm34 * dd1 + dm44 * dd2
+    t0, t1, t2, t3 = dr0 - v0, dr1 - v1, dr2 - v2, dr3 - v3
+    ic = 1.0 / c
+    g1 = t2 - (a * t0 + b * t1) * ic
+    g2 = t3 - (e * t0 + f * t1) * ic
+    idet = 1.0 / det
+    y1 = (s22 * g1 - s12 * g2) * idet
+    y2 = (s11 * g2 - s12 * g1) * idet
+    yx = (t0 - a * y1 - e * y2) * ic
+    yy = (t1 - b * y1 - f * y2) * ic
+    return x, (yx, yy, y1, y2)
+
+
 def dynamics(params: HopperParams, state: HopperState, tau) -> HopperState:
     """State derivative under knee torque ``tau`` (not saturated here): (4.1)–(4.4), (4.7)–(4.8).
 
@@ -167,7 +235,7 @@ def dynamics(params: HopperParams, state: HopperState, tau) -> HopperState:
     ``c ddq_f = r_f - A ddq_j``. :func:`mass_matrix` and :func:`bias_forces` give the same
     terms in matrix form (the tests check that both agree). The angles enter through
     ``sin``/``cos`` of ``q1`` and ``q2`` only (``q1 + q2`` by the angle-sum identities), taken in
-    one vectorised call (``cos x = sin(x + pi / 2)``).
+    one vectorised call (:func:`sincos2`).
     """
     body = params.body
     k = b2d.coefficients(body)
@@ -176,8 +244,7 @@ def dynamics(params: HopperParams, state: HopperState, tau) -> HopperState:
     d1, d2 = dq[..., 2], dq[..., 3]
     f_n, f_t, du = ground_contact_planar(params.contact, -q[..., 1], -dq[..., 1], dq[..., 0],
                                          state.u)
-    sv = jnp.sin(jnp.stack([q1, q2, q1 + 0.5 * jnp.pi, q2 + 0.5 * jnp.pi], -1))
-    s1, s2, c1, c2 = sv[..., 0], sv[..., 1], sv[..., 2], sv[..., 3]
+    s1, s2, c1, c2 = sincos2(q1, q2)
     c12 = c1 * c2 - s1 * s2
     s12 = s1 * c2 + c1 * s2
     g = body.g
@@ -194,17 +261,7 @@ def dynamics(params: HopperParams, state: HopperState, tau) -> HopperState:
     r1 = f_n + k.c4 * s1 * d1 * d1 + k.c5 * s12 * d12 * d12 - k.c * g
     r2 = k.c3 * s2 * d2 * (2.0 * d1 + d2) - g * b
     r3 = tau - k.c3 * s2 * d1 * d1 - k.c5 * g * c12
-    ic = 1.0 / k.c
-    s11 = m33 - (a * a + b * b) * ic
-    s12_ = m34 - (a * e + b * f) * ic
-    s22 = k.c2 - (e * e + f * f) * ic
-    g1 = r2 - (a * r0 + b * r1) * ic
-    g2 = r3 - (e * r0 + f * r1) * ic
-    det = s11 * s22 - s12_ * s12_
-    dd1 = (s22 * g1 - s12_ * g2) / det
-    dd2 = (s11 * g2 - s12_ * g1) / det
-    ddx = (r0 - a * dd1 - e * dd2) * ic
-    ddy = (r1 - b * dd1 - f * dd2) * ic
+    ddx, ddy, dd1, dd2 = _block_solve(k.c, k.c2, a, b, e, f, m33, m34, r0, r1, r2, r3)
     return HopperState(q=dq, dq=jnp.stack([ddx, ddy, dd1, dd2], -1), u=du)
 
 
@@ -242,8 +299,7 @@ def kinematics(body: b2d.Params, q, dq) -> Kinematics:
     k = b2d.coefficients(body)
     q1, q2 = q[..., 2], q[..., 3]
     d1, d2 = dq[..., 2], dq[..., 3]
-    sv = jnp.sin(jnp.stack([q1, q2, q1 + 0.5 * jnp.pi, q2 + 0.5 * jnp.pi], -1))
-    s1, s2, c1, c2 = sv[..., 0], sv[..., 1], sv[..., 2], sv[..., 3]
+    s1, s2, c1, c2 = sincos2(q1, q2)
     c12 = c1 * c2 - s1 * s2
     s12 = s1 * c2 + c1 * s2
     d12 = d1 + d2

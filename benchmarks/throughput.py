@@ -134,6 +134,69 @@ def run_numpy(q, dq, g, k, gn):
     return y[:2].T
 
 
+def time_numba(q, dq, repeats):
+    """The same closed loop and RK4 hand-written as scalar loops in numba (a C-like peer):
+    ``prange`` over the batch (``parallel``) and a plain loop (``serial``)."""
+    try:
+        import numba
+    except ImportError:
+        return None
+    g, k, gn = numpy_model()
+    c, c1, c2, c3, c4, c5 = k["c"], k["c1"], k["c2"], k["c3"], k["c4"], k["c5"]
+    kv, kx, kp, ks, q2d = gn["kv"], gn["kx"], gn["kp"], gn["ks"], gn["q2d"]
+
+    @numba.njit(inline="always")
+    def rhs(q1, q2, d1, d2):
+        cq2, sq2 = np.cos(q2), np.sin(q2)
+        c1q, s1q = np.cos(q1), np.sin(q1)
+        c12, s12 = np.cos(q1 + q2), np.sin(q1 + q2)
+        X = (c4 * c1q + c5 * c12) / c
+        dX = -(c4 * s1q * d1 + c5 * s12 * (d1 + d2)) / c
+        m11 = c1 + c2 + 2 * c3 * cq2
+        m12 = c2 + c3 * cq2
+        L = m11 * d1 + m12 * d2
+        tau = -kv * dX - kx * X + kp * L + ks * (q2d - q2) + c5 * g * c12
+        h1 = -(2 * c3 * sq2 * d1 * d2 + c3 * sq2 * d2 * d2) + c4 * g * c1q + c5 * g * c12
+        h2 = c3 * sq2 * d1 * d1 + c5 * g * c12
+        r1, r2 = -h1, tau - h2
+        det = m11 * c2 - m12 * m12
+        return d1, d2, (c2 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+
+    def integrate(Y, n, h):
+        for i in numba.prange(Y.shape[0]):
+            q1, q2, d1, d2 = Y[i, 0], Y[i, 1], Y[i, 2], Y[i, 3]
+            for _ in range(n):
+                a1, a2, a3, a4 = rhs(q1, q2, d1, d2)
+                b1, b2, b3, b4 = rhs(q1 + 0.5 * h * a1, q2 + 0.5 * h * a2, d1 + 0.5 * h * a3,
+                                     d2 + 0.5 * h * a4)
+                e1, e2, e3, e4 = rhs(q1 + 0.5 * h * b1, q2 + 0.5 * h * b2, d1 + 0.5 * h * b3,
+                                     d2 + 0.5 * h * b4)
+                f1, f2, f3, f4 = rhs(q1 + h * e1, q2 + h * e2, d1 + h * e3, d2 + h * e4)
+                q1 += h / 6 * (a1 + 2 * b1 + 2 * e1 + f1)
+                q2 += h / 6 * (a2 + 2 * b2 + 2 * e2 + f2)
+                d1 += h / 6 * (a3 + 2 * b3 + 2 * e3 + f3)
+                d2 += h / 6 * (a4 + 2 * b4 + 2 * e4 + f4)
+            Y[i, 0], Y[i, 1], Y[i, 2], Y[i, 3] = q1, q2, d1, d2
+
+    out = {"numba": numba.__version__, "threads": numba.config.NUMBA_NUM_THREADS}
+    Y0 = np.concatenate([q, dq], 1)
+    for label, par in (("parallel", True), ("serial", False)):
+        fn = numba.njit(parallel=par)(integrate)
+        t0 = time.perf_counter()
+        fn(Y0.copy(), 1, DT)
+        comp = time.perf_counter() - t0
+        times = []
+        for _ in range(repeats):
+            Y = Y0.copy()
+            t0 = time.perf_counter()
+            fn(Y, N_STEPS, DT)
+            times.append(time.perf_counter() - t0)
+        out[label] = {"compile_s": comp, "run_s": times, "run_median_s": statistics.median(times),
+                      "steps_per_s": Y0.shape[0] * N_STEPS / statistics.median(times),
+                      "final_q": Y[:, :2]}
+    return out
+
+
 def time_numpy(q, dq, repeats):
     g, k, gn = numpy_model()
     times = []
@@ -240,6 +303,10 @@ def main(argv=None) -> int:
     print(f"jaxbal: compile {comp:.2f} s, run median {statistics.median(t_jax):.3f} s", flush=True)
     t_np, np_peak, fin_np = time_numpy(q, dq, args.repeats)
     print(f"numpy : run median {statistics.median(t_np):.3f} s", flush=True)
+    nb = time_numba(q, dq, args.repeats)
+    if nb is not None:
+        print(f"numba : parallel {nb['parallel']['run_median_s']:.3f} s, serial "
+              f"{nb['serial']['run_median_s']:.3f} s ({nb['threads']} threads)", flush=True)
     n_sub = min(args.scipy_subset, B)
     t_sp, sp_steps, fin_sp = time_scipy(q, dq, n_sub)
     print(f"scipy : {n_sub} trajectories in {t_sp:.2f} s", flush=True)
@@ -255,6 +322,14 @@ def main(argv=None) -> int:
         "scipy": {"trajectories": n_sub, "run_s": t_sp,
                   "steps_per_s": n_sub * N_STEPS / t_sp, "actual_rk45_steps": sp_steps},
     }
+    if nb is not None:
+        r["numba"] = {k: ({kk: vv for kk, vv in v.items() if kk != "final_q"}
+                          if isinstance(v, dict) else v) for k, v in nb.items()}
+        for label in ("parallel", "serial"):
+            r[f"ratio_jaxbal_over_numba_{label}"] = (r["jaxbal"]["steps_per_s"]
+                                                     / nb[label]["steps_per_s"])
+        r["max_abs_q_jaxbal_vs_numba_rad"] = float(np.max(np.abs(fin_jax
+                                                                 - nb["parallel"]["final_q"])))
     r["ratio_jaxbal_over_numpy"] = r["jaxbal"]["steps_per_s"] / r["numpy"]["steps_per_s"]
     r["ratio_jaxbal_over_scipy"] = r["jaxbal"]["steps_per_s"] / r["scipy"]["steps_per_s"]
     r["agreement"] = {

@@ -221,10 +221,15 @@ def torque(p: b2d.Params, gains: Gains, state: b2d.State, L_d=0.0) -> jax.Array:
     """Control law (3.12) with gravity compensation and virtual spring (model ``p``)."""
     k = b2d.coefficients(p)
     q, dq = state.q, state.dq
-    X = b2d.com_offset(p, q)
-    dX = b2d.com_velocity(p, q, dq)
-    L = b2d.angular_momentum(p, q, dq)
-    tau_g = k.c5 * p.g * jnp.cos(q[..., 0] + q[..., 1])
+    d1, d2 = dq[..., 0], dq[..., 1]
+    # X (3.3), dX and L (3.4) from one sin/cos call, as in b2d.dynamics (the closed loop then
+    # evaluates the trigonometric terms once per RK4 stage)
+    s1, s2, c1, c2 = b2d.sincos2(q[..., 0], q[..., 1])
+    c12, s12 = c1 * c2 - s1 * s2, s1 * c2 + c1 * s2
+    X = (k.c4 * c1 + k.c5 * c12) / k.c
+    dX = -(k.c4 * s1 * d1 + k.c5 * s12 * (d1 + d2)) / k.c
+    L = (k.c1 + k.c2 + 2 * k.c3 * c2) * d1 + (k.c2 + k.c3 * c2) * d2
+    tau_g = k.c5 * p.g * c12
     return (-gains.kv * dX - gains.kx * X + gains.kp * (L - L_d)
             + gains.ks * (gains.q2d - q[..., 1]) + tau_g)
 

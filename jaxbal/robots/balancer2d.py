@@ -19,6 +19,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from jaxbal.config import Field, read_gravity_and_table, read_toml, validate_table
@@ -28,6 +29,7 @@ __all__ = [
     "State",
     "Coefficients",
     "coefficients",
+    "sincos2",
     "mass_matrix",
     "bias_forces",
     "dynamics",
@@ -115,6 +117,27 @@ def coefficients(p: Params) -> Coefficients:
     )
 
 
+@jax.custom_jvp
+def sincos2(a, b):
+    """``(sin a, sin b, cos a, cos b)`` in one vectorised call (``cos x = sin(x + pi / 2)``).
+
+    Its derivative reuses the four values (``d sin a = cos a da``, ``d cos a = -sin a da``), so a
+    forward-mode tangent costs no further trigonometric call.
+    """
+    sv = jnp.sin(jnp.stack([a, b, a + 0.5 * jnp.pi, b + 0.5 * jnp.pi], -1))
+    # computed once and kept: without the barrier XLA recomputes the sines inside every fusion
+    # that reads them (many, in a forward-mode tangent run)
+    sv = jax.lax.optimization_barrier(sv)
+    return sv[..., 0], sv[..., 1], sv[..., 2], sv[..., 3]
+
+
+@sincos2.defjvp
+def _sincos2_jvp(primals, tangents):
+    sa, sb, ca, cb = sincos2(*primals)
+    ta, tb = tangents
+    return (sa, sb, ca, cb), (ca * ta, cb * tb, -sa * ta, -sb * tb)
+
+
 def mass_matrix(p: Params, q) -> jnp.ndarray:
     """Joint-space inertia matrix M(q) of (3.1)–(3.2)."""
     k = coefficients(p)
@@ -140,18 +163,19 @@ def bias_forces(p: Params, q, dq) -> jnp.ndarray:
 def dynamics(p: Params, state: State, tau) -> State:
     """Time derivative of the state under knee torque ``tau``: solves (3.1)–(3.2) for ddq.
 
-    Written component-wise (closed-form 2x2 solve, shared trigonometric terms) because it is
-    the innermost function of every rollout; :func:`mass_matrix` and :func:`bias_forces` give
+    Written component-wise (closed-form 2x2 solve; the sines and cosines of q1 and q2 from one
+    :func:`sincos2` call, ``q1 + q2`` by the angle-sum identities) because it is the innermost
+    function of every rollout; :func:`mass_matrix` and :func:`bias_forces` give
     the same terms in matrix form (the tests check they agree).
     """
     k = coefficients(p)
     q1, q2 = state.q[..., 0], state.q[..., 1]
     d1, d2 = state.dq[..., 0], state.dq[..., 1]
-    c2q, s2q = jnp.cos(q2), jnp.sin(q2)
-    g12 = k.c5 * p.g * jnp.cos(q1 + q2)
+    s1q, s2q, c1q, c2q = sincos2(q1, q2)
+    g12 = k.c5 * p.g * (c1q * c2q - s1q * s2q)  # cos(q1 + q2) by the angle-sum identity
     m11 = k.c1 + k.c2 + 2 * k.c3 * c2q
     m12 = k.c2 + k.c3 * c2q
-    r1 = (2 * k.c3 * s2q * d1 * d2 + k.c3 * s2q * d2**2) - k.c4 * p.g * jnp.cos(q1) - g12
+    r1 = (2 * k.c3 * s2q * d1 * d2 + k.c3 * s2q * d2**2) - k.c4 * p.g * c1q - g12
     r2 = tau - k.c3 * s2q * d1**2 - g12
     det = m11 * k.c2 - m12**2
     dd1 = (k.c2 * r1 - m12 * r2) / det

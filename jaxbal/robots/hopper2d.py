@@ -116,25 +116,7 @@ def _trig(q):
     return jnp.cos(q1), jnp.sin(q1), jnp.cos(q1 + q2), jnp.sin(q1 + q2), jnp.cos(q2), jnp.sin(q2)
 
 
-@jax.custom_jvp
-def sincos2(a, b):
-    """``(sin a, sin b, cos a, cos b)`` in one vectorised call (``cos x = sin(x + pi / 2)``).
-
-    Its derivative reuses the four values (``d sin a = cos a da``, ``d cos a = -sin a da``), so a
-    forward-mode tangent costs no further trigonometric call.
-    """
-    sv = jnp.sin(jnp.stack([a, b, a + 0.5 * jnp.pi, b + 0.5 * jnp.pi], -1))
-    # computed once and kept: without the barrier XLA recomputes the sines inside every fusion
-    # that reads them (many, in a forward-mode tangent run)
-    sv = jax.lax.optimization_barrier(sv)
-    return sv[..., 0], sv[..., 1], sv[..., 2], sv[..., 3]
-
-
-@sincos2.defjvp
-def _sincos2_jvp(primals, tangents):
-    sa, sb, ca, cb = sincos2(*primals)
-    ta, tb = tangents
-    return (sa, sb, ca, cb), (ca * ta, cb * tb, -sa * ta, -sb * tb)
+sincos2 = b2d.sincos2
 
 
 def mass_matrix(body: b2d.Params, q) -> jnp.ndarray:

@@ -28,7 +28,10 @@ calls, a single call where one takes longer than 20 s):
 * ``wheel``: the wheel-foot balancer (R = 5 cm) straightening from the crouch, 3 s, dt = 1e-3,
   B = 1 and 1 000;
 * ``b2d``: the 2D balancer's 3-s straightening (p = 7, dt = 1e-3), B = 1 and 1 000: the
-  yardstick.
+  yardstick;
+* ``sharded``: the B = 64 plant and hop batches split over all cores as host devices
+  (``--xla_force_host_platform_device_count``, ``NamedSharding`` over a 1-D mesh), the
+  like-for-like comparison with numba's ``prange``.
 
 Usage: ``python benchmarks/contact_throughput.py --json out/bench_contact.json [--quick]``
 """
@@ -226,7 +229,26 @@ def _b2d_workloads(quick):
     yield f"b2d_b{B}", jax.vmap(one), (jnp.asarray(q), jnp.asarray(dq)), B
 
 
-STEPS = {"hop": HOP_STEPS, "plant": PLANT_STEPS, "b3d": 5000, "wheel": 3000, "b2d": 3000}
+def _sharded_workloads(quick):
+    """The B = 64 plant and hop batches split over every local device (``jax.sharding``)."""
+    import jax
+    import jax.numpy as jnp
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.asarray(jax.devices()), ("batch",))
+    shard = NamedSharding(mesh, PartitionSpec("batch"))
+    for name, fn, args, B in _plant_workloads(quick):
+        if B > 1:
+            yield (f"{name}_{len(jax.devices())}dev", fn,
+                   tuple(jax.device_put(a, shard) for a in args), B)
+    for name, fn, args, B in _hop_workloads(quick):
+        if name == "hop_b64":
+            yield (f"{name}_{len(jax.devices())}dev", fn,
+                   tuple(jax.device_put(a, shard) for a in args), B)
+
+
+STEPS = {"hop": HOP_STEPS, "plant": PLANT_STEPS, "b3d": 5000, "wheel": 3000, "b2d": 3000,
+         "sharded": None}
 
 
 def worker(tree: str, quick: bool, repeats: int, only: list[str] | None) -> dict:
@@ -239,7 +261,8 @@ def worker(tree: str, quick: bool, repeats: int, only: list[str] | None) -> dict
     res = {"tree": tree, "jax": jax.__version__, "x64": bool(jax.config.jax_enable_x64),
            "workloads": {}}
     groups = [("hop", _hop_workloads), ("plant", _plant_workloads), ("b3d", _b3d_workloads),
-              ("wheel", _wheel_workloads), ("b2d", _b2d_workloads)]
+              ("wheel", _wheel_workloads), ("b2d", _b2d_workloads),
+              ("sharded", _sharded_workloads)]
     for gname, gen in groups:
         if only and gname not in only:
             continue
@@ -250,7 +273,7 @@ def worker(tree: str, quick: bool, repeats: int, only: list[str] | None) -> dict
                 res["workloads"][name] = {"error": f"{type(e).__name__}: {e}"[:300]}
                 print(f"  {name}: {type(e).__name__}", file=sys.stderr, flush=True)
                 continue
-            n = STEPS[gname]
+            n = STEPS[gname] or (PLANT_STEPS if name.startswith("plant") else HOP_STEPS)
             r.update(batch=B, steps_per_trajectory=n, per_trajectory_s=r["run_s"] / B,
                      per_step_ns=r["run_s"] / (B * n) * 1e9,
                      trajectory_steps_per_s=B * n / r["run_s"])
@@ -369,12 +392,15 @@ def numba_peer(repeats: int) -> dict:
 
 
 # ============================================================== parent
-def _child(tree: str, args, only=None) -> dict:
+def _child(tree: str, args, only=None, devices=None) -> dict:
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--tree", tree,
            "--repeats", str(args.repeats)] + (["--quick"] if args.quick else [])
     if only:
         cmd += ["--only", ",".join(only)]
     env = dict(os.environ, PYTHONPATH=tree)
+    if devices:
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "")
+                            + f" --xla_force_host_platform_device_count={devices}").strip()
     p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tree)
     sys.stderr.write(p.stderr)
     if p.returncode != 0:
@@ -414,6 +440,9 @@ def summarise(cur: dict, base: dict | None, peer: dict | None) -> dict:
             a = np.asarray(w[key]["final_q"])
             b = np.asarray(peer[f"{key}_parallel"]["final_q"])
             s[f"numba_max_abs_diff_final_q_{key}"] = float(np.max(np.abs(a - b)))
+    for key in [k for k in w if k.startswith("plant_b64_") and k.endswith("dev")]:
+        if peer and "plant_b64_parallel" in peer:
+            s[f"numba_parallel_over_jaxbal_{key}"] = peer["plant_b64_parallel"]["run_s"] / run(key)
     for n3 in [k for k in w if k.startswith("b3d_b") and k != "b3d_b1"]:
         s[f"b3d_per_step_over_b2d_per_step_{n3}"] = (w[n3]["per_step_ns"]
                                                     / w["b2d_b1000"]["per_step_ns"])
@@ -434,14 +463,14 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="small batches (a smoke test)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--only", default=None,
-                    help="comma-separated workload groups: hop, plant, b3d, wheel, b2d")
+                    help="comma-separated workload groups: hop, plant, b3d, wheel, b2d, sharded")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--tree", default=str(ROOT), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.repeats < 1:
         ap.error(f"--repeats must be at least 1, got {args.repeats}")
     only = [g.strip() for g in args.only.split(",")] if args.only else None
-    known = {"hop", "plant", "b3d", "wheel", "b2d"}
+    known = {"hop", "plant", "b3d", "wheel", "b2d", "sharded"}
     if only and not set(only) <= known:
         ap.error(f"--only: unknown group(s) {sorted(set(only) - known)} (known: {sorted(known)})")
     if args.worker:
@@ -455,7 +484,13 @@ def main(argv=None) -> int:
               "precision": "float64", "quick": args.quick, "repeats": args.repeats}
     t_all = time.perf_counter()
     print(f"this tree ({ROOT})", file=sys.stderr, flush=True)
-    result["current"] = _child(str(ROOT), args, only)
+    groups = only or ["hop", "plant", "b3d", "wheel", "b2d"]
+    result["current"] = _child(str(ROOT), args, [g for g in groups if g != "sharded"])
+    n_dev = os.cpu_count() or 1
+    if n_dev > 1 and (not only or "sharded" in only):
+        print(f"this tree, batch over {n_dev} host devices", file=sys.stderr, flush=True)
+        sh = _child(str(ROOT), args, ["sharded"], devices=n_dev)
+        result["current"].setdefault("workloads", {}).update(sh.get("workloads", {}))
     base = None
     if not args.no_baseline:
         tmp = Path(tempfile.mkdtemp(prefix="jaxbal-baseline-"))
@@ -466,7 +501,7 @@ def main(argv=None) -> int:
             rev = subprocess.run(["git", "-C", str(wt), "rev-parse", "HEAD"], check=True,
                                  capture_output=True, text=True).stdout.strip()
             print(f"baseline {args.baseline} ({rev[:12]})", file=sys.stderr, flush=True)
-            base = _child(str(wt), args, only)
+            base = _child(str(wt), args, [g for g in groups if g != "sharded"])
             base["revision"] = rev
         except subprocess.CalledProcessError as e:
             base = {"error": f"git worktree: {e.stderr.strip()}"}

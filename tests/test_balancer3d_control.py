@@ -219,3 +219,24 @@ def test_tilt_scheduled_swivel_gains_blend_between_the_two_sets():
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
     with pytest.raises(ValueError, match="gamma_lo_deg"):
         bs.scheduled(near, far, 25.0, 10.0)
+
+
+def test_closed_form_terms_match_the_reference():
+    """terms (closed forms of bend_swivel_frame) = terms_reference (fixed-frame functions) at
+    random states, tracking commands, a tilt schedule, and in and around the guarded band."""
+    rng = np.random.default_rng(21)
+    sch = bs.scheduled(bs.HAND_TUNED, bs.SwivelGains(*(jnp.asarray(v) for v in (1.0, 4.0, 9.0, -3.0))),
+                       5.0, 20.0)
+    states = [b3.State(b3.q_from_plane(P, rng.uniform(0.1, 2.5), rng.uniform(-0.8, 0.8),
+                                       rng.uniform(-0.05, 0.05), rng.uniform(-3, 3)),
+                       jnp.asarray(rng.normal(size=5))) for _ in range(12)]
+    states += [_state_at(s, 0.5 * s) for s in (0.0, 1e-9, 3e-7, 1e-6, 2e-6, 1e-3)]
+    for i, st in enumerate(states):
+        cmd = bs.Command3D(jnp.asarray(rng.uniform(0, 2)), jnp.asarray(rng.normal()),
+                           jnp.asarray(rng.uniform(-4, 4)), jnp.asarray(0.0))
+        gains = sch if i % 2 else bs.HAND_TUNED
+        a, b = bs.terms(P, st, cmd, gains), bs.terms_reference(P, st, cmd, gains)
+        for name, u, v in zip(("tau_b", "tau_s", "tau46", "tau5"), a[:4], b[:4], strict=True):
+            np.testing.assert_allclose(u, v, rtol=1e-11, atol=1e-11, err_msg=f"{name} ({i})")
+        for name, u, v in zip(b3.Plane._fields, a.plane, b.plane, strict=True):
+            np.testing.assert_allclose(u, v, rtol=1e-12, atol=1e-12, err_msg=f"{name} ({i})")

@@ -176,6 +176,86 @@ def test_two_derivations_of_M_and_N_agree():
         np.testing.assert_allclose(H, b3.mass_matrix(P, y), atol=1e-14)
 
 
+def _random_states(n, seed, psi_max=2.8):
+    """Random (y, dy, tau) away from the gimbal lock of the passive joint (|cos q2| > 0.1), the
+    knee from a random bend angle in (0.05, psi_max) and swivel angle."""
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-np.pi, np.pi, size=(4 * n, 3))
+    q = q[np.abs(np.cos(q[:, 1])) > 0.1][:n]
+    psi, sig = rng.uniform(0.05, psi_max, n), rng.uniform(-np.pi, np.pi, n)
+    q4, q5 = b3.knee_from_bend_swivel(jnp.asarray(psi), jnp.asarray(sig))
+    y = jnp.concatenate([jnp.asarray(q), jnp.stack([q4, q5], 1)], 1)
+    return y, jnp.asarray(rng.normal(size=(n, 5)) * 2.0), jnp.asarray(rng.normal(size=(n, 2)))
+
+
+def test_closed_form_dynamics_matches_the_matrix_form():
+    """dynamics (closed forms in the lower body's frame, unrolled L D L^T) = the assembled
+    G^T M G and G^T N with a general solve, on a batch of random states, to rounding."""
+    y, dy, tau = _random_states(200, 11)
+    f = jax.jit(jax.vmap(lambda a, b, c: b3.dynamics(P, b3.State(a, b), c).dq))
+    g = jax.jit(jax.vmap(lambda a, b, c: b3.dynamics_matrix_form(P, b3.State(a, b), c).dq))
+    a, b = np.asarray(f(y, dy, tau)), np.asarray(g(y, dy, tau))
+    rel = np.linalg.norm(a - b, axis=1) / np.linalg.norm(b, axis=1)
+    assert rel.max() < 1e-12
+    # anywhere (knee folded to ~180 deg included, where G^T M G becomes singular) the two
+    # differ by rounding amplified by the condition number
+    rng = np.random.default_rng(14)
+    y2 = jnp.asarray(rng.uniform(-np.pi, np.pi, size=(200, 5)))
+    a2, b2 = np.asarray(f(y2, dy, tau)), np.asarray(g(y2, dy, tau))
+    cond = np.linalg.cond(np.asarray(jax.vmap(lambda q: b3.mass_matrix(P, q))(y2)))
+    rel2 = np.linalg.norm(a2 - b2, axis=1) / np.linalg.norm(b2, axis=1)
+    assert np.all(rel2 < 1e-14 * cond)
+    # q1 does not enter (yaw invariance), and the passthrough is dy
+    st = b3.State(y[0].at[0].add(1.3), dy[0])
+    np.testing.assert_allclose(b3.dynamics(P, st, tau[0]).dq, a[0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(b3.dynamics(P, st, tau[0]).q, dy[0])
+    # the parameters may be traced (arrays), e.g. under jax.grad with respect to them
+    P_arr = b3.Params(*(jnp.asarray(v) for v in P))
+    np.testing.assert_allclose(b3.dynamics(P_arr, b3.State(y[1], dy[1]), tau[1]).dq, a[1],
+                               rtol=1e-12, atol=1e-12)
+    # forward-mode derivatives agree too
+    jf = jax.jacfwd(lambda a: b3.dynamics(P, b3.State(a, dy[2]), tau[2]).dq)(y[2])
+    jg = jax.jacfwd(lambda a: b3.dynamics_matrix_form(P, b3.State(a, dy[2]), tau[2]).dq)(y[2])
+    np.testing.assert_allclose(jf, jg, rtol=1e-10, atol=1e-10 * float(jnp.abs(jg).max()))
+
+
+def test_closed_form_dynamics_has_no_library_calls():
+    """No LAPACK (or other) custom call in the compiled dynamics, alone or batched."""
+    y, dy, tau = _random_states(4, 12)
+    one = jax.jit(lambda a, b, c: b3.dynamics(P, b3.State(a, b), c))
+    batch = jax.jit(jax.vmap(lambda a, b, c: b3.dynamics(P, b3.State(a, b), c)))
+    for fn, args in ((one, (y[0], dy[0], tau[0])), (batch, (y, dy, tau))):
+        assert "custom-call" not in fn.lower(*args).compile().as_text()
+    # the reference does call LAPACK (so the check can see one)
+    ref = jax.jit(lambda a, b, c: b3.dynamics_matrix_form(P, b3.State(a, b), c))
+    assert "custom-call" in ref.lower(y[0], dy[0], tau[0]).compile().as_text()
+
+
+def test_closed_form_plane_and_momentum_match_the_fixed_frame_functions():
+    """bend_swivel_frame (lower-body frame, one sin call) = plane_reference, angular_momentum,
+    angular_momentum_rates and joint_axes; also inside and at the edge of the guarded band."""
+    y, dy, _ = _random_states(40, 13)
+    near = jnp.array([[0.1, 0.02, -0.03, s4, 0.5 * s4] for s4 in (0.0, 1e-9, 4e-7, 2e-6, 1e-3)])
+    for yy, vv in zip(jnp.concatenate([y, near]), jnp.concatenate([dy, dy[:5]]), strict=True):
+        fr = b3.bend_swivel_frame(P, yy, vv)
+        ref = b3.plane_reference(P, yy)
+        for name, a, b in zip(b3.Plane._fields, fr.plane, ref, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(b3.plane(P, yy).psi, ref.psi, rtol=1e-12, atol=1e-14)
+        R3 = b3.body_frames(b3.expand(yy))[0]
+        L = b3.angular_momentum(P, yy, vv)
+        dL, ddL = b3.angular_momentum_rates(P, yy, vv)
+        for a, b in ((fr.L, L), (fr.dL, dL), (fr.ddL, ddL)):
+            np.testing.assert_allclose(R3 @ jnp.stack(a), b, rtol=1e-12,
+                                       atol=1e-12 * (1.0 + float(jnp.abs(b).max())))
+        J4, J5, J6 = b3.joint_axes(yy)
+        np.testing.assert_allclose(R3 @ jnp.stack(fr.J46), J4 + J6, atol=1e-14)
+        np.testing.assert_allclose(R3 @ jnp.stack(fr.J5), J5, atol=1e-14)
+        B, S = b3.bend_swivel_axes(yy, local=True)
+        np.testing.assert_allclose(jnp.stack([fr.B[0], fr.B[1], 0.0 * fr.B[0]]), B, atol=1e-12)
+        np.testing.assert_allclose(jnp.stack(fr.S), S, atol=1e-12)
+
+
 def test_planar_motion_is_the_2d_balancer():
     """With q1 = q3 = q4 = 0 the robot moves in the xz plane: the (q2, q5) block of M and of the
     velocity terms of N are those of the 2D balancer (3.1)-(3.2) with its Table 3.1 model."""

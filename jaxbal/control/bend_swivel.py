@@ -50,6 +50,7 @@ __all__ = [
     "from_functions",
     "wrap",
     "terms",
+    "terms_reference",
     "knee_torques",
     "bend_swivel_controller",
     "ScheduledSwivel",
@@ -239,9 +240,60 @@ def terms(p: b3.Params, state: b3.State, command: Command3D, swivel: SwivelGains
         pole: the bend law's four closed-loop poles are placed at ``-pole`` (§3.4).
         tracking: include ``L_d`` (3.33) for a moving ``psi_d``.
         eps: tolerance on ``sin psi`` of the guarded bend/swivel axes.
+
+    The state-dependent terms come in closed form from
+    :func:`jaxbal.robots.balancer3d.bend_swivel_frame` (vectors in the lower body's frame, where
+    ``J4 + J6`` and ``J5`` are short). The plane term uses
+    ``wrap(theta_d - theta) = atan2(sin(theta_d - theta), cos(theta_d - theta))`` with
+    ``(cos theta, sin theta) ~ (-B_y, B_x)`` expanded, one ``atan2`` (``theta = 0`` where
+    ``B~ = 0``, as in :func:`jaxbal.robots.balancer3d.plane`). Equal to :func:`terms_reference`
+    to rounding.
     """
     y, dy = state.q, state.dq
-    pl = b3.plane(p, y, eps)
+    fr = b3.bend_swivel_frame(p, y, dy, eps)
+    pl = fr.plane
+    swivel = blend_gains(swivel, pl.gamma)
+    p2 = b3.planar_params(p)
+    gains = momentum.pole_placement(p2, command.psi_d, pole)
+    L_d = momentum.desired_momentum(p2, command.psi_d, command.dpsi_d) if tracking else 0.0
+    c5 = p.m2 * p.lc2
+    dot = b3._dot
+    tau_b = (gains.kdd * dot(fr.ddL, fr.B) + gains.kd * dot(fr.dL, fr.B)
+             + gains.kp * (dot(fr.L, fr.B) - L_d) + gains.ks * (command.psi_d - pl.psi)
+             + c5 * p.g * fr.cos_upper)
+    sd, cd = _sincos(command.theta_d)
+    bx, by = fr.Bw_x, fr.Bw_y
+    ok = (bx * bx + by * by) > 0
+    err_th = jnp.arctan2(jnp.where(ok, -sd * by - cd * bx, sd),
+                         jnp.where(ok, sd * bx - cd * by, cd))
+    tau_s = (swivel.k1 * dot(fr.ddL, fr.S) + swivel.k2 * dot(fr.dL, fr.S)
+             + swivel.k3 * dot(fr.L, fr.S) + swivel.k4 * err_th)
+    tau46 = tau_b * dot(fr.B, fr.J46) + tau_s * dot(fr.S, fr.J46)
+    tau5 = tau_b * dot(fr.B, fr.J5) + tau_s * dot(fr.S, fr.J5)
+    return Terms(tau_b, tau_s, tau46, tau5, pl)
+
+
+def _sincos(a):
+    """``(sin a, cos a)`` from one ``sin`` call."""
+    sc = jnp.sin(jnp.stack([a, a + 0.5 * jnp.pi]))
+    return sc[0], sc[1]
+
+
+def terms_reference(p: b3.Params, state: b3.State, command: Command3D, swivel: SwivelGains,
+                    pole=7.0, tracking: bool = True, eps: float = PLANE_EPS) -> Terms:
+    """:func:`terms` from the fixed-frame functions of :mod:`jaxbal.robots.balancer3d`
+    (:func:`~jaxbal.robots.balancer3d.plane_reference`, ``angular_momentum``,
+    ``angular_momentum_rates``, ``joint_axes``): the reference the tests compare with.
+
+    Args:
+        p: the controller's model of the robot.
+        swivel: k1…k4, or a :class:`ScheduledSwivel` (blended at the current tilt).
+        pole: the bend law's four closed-loop poles are placed at ``-pole`` (§3.4).
+        tracking: include ``L_d`` (3.33) for a moving ``psi_d``.
+        eps: tolerance on ``sin psi`` of the guarded bend/swivel axes.
+    """
+    y, dy = state.q, state.dq
+    pl = b3.plane_reference(p, y, eps)
     swivel = blend_gains(swivel, pl.gamma)
     L = b3.angular_momentum(p, y, dy)
     dL, ddL = b3.angular_momentum_rates(p, y, dy)

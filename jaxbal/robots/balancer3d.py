@@ -13,10 +13,14 @@ Lagrangian ``T - V`` by automatic differentiation (:func:`mass_matrix6`, :func:`
 bodies (``jax.jacfwd`` of their CoM positions and rotation matrices), and
 ``N = dM/dt dq - dT/dq + dV/dq``. The explicit constraint ``dq = G dy`` (5.22) with
 ``y = (q1, ..., q5)`` gives ``G^T M G ddy = G^T (F - N)`` (5.24), whose actuated generalised
-forces are ``tau4 + tau6`` and ``tau5`` (5.25). Simulations use an independent, faster
-derivation of the same ``G^T M G`` and ``G^T N`` (:func:`mass_matrix`, :func:`bias`): closed-form
-joint-axis Jacobians and the Newton–Euler equations projected onto them (about 25x faster on a
-CPU batch); the tests check that the two agree to rounding. :class:`State` holds ``y`` and ``dy``.
+forces are ``tau4 + tau6`` and ``tau5`` (5.25). An independent derivation of the same
+``G^T M G`` and ``G^T N`` (:func:`mass_matrix`, :func:`bias`) uses closed-form joint-axis
+Jacobians and the Newton–Euler equations projected onto them; :func:`dynamics_matrix_form` solves
+(5.24) with them. :func:`dynamics`, which simulations use, evaluates the same equations as scalar
+closed forms in the lower body's frame with an unrolled ``L D L^T`` solve (no autodiff, no
+LAPACK call, one ``sin`` call); the tests check that the three agree to rounding. The
+controller's robot-plane and momentum terms have the same kind of closed forms
+(:func:`bend_swivel_frame`). :class:`State` holds ``y`` and ``dy``.
 
 Kinematics (§5.2–5.3, §5.6): bend angle ``psi`` (5.13), bend axis ``B`` (5.14), swivel axis ``S``
 (5.16), swivel angle ``sigma`` (5.17)–(5.20), the fixed-frame axes (5.31)–(5.32), tilt angle
@@ -79,6 +83,7 @@ __all__ = [
     "mass_matrix",
     "bias",
     "dynamics",
+    "dynamics_matrix_form",
     "knee_forces",
     "kinetic_energy",
     "potential_energy",
@@ -94,6 +99,9 @@ __all__ = [
     "swivel_angle",
     "knee_from_bend_swivel",
     "plane",
+    "plane_reference",
+    "BendSwivelFrame",
+    "bend_swivel_frame",
     "q_from_plane",
 ]
 
@@ -377,13 +385,269 @@ def knee_forces(tau4, tau5, tau6) -> jax.Array:
     return jnp.stack([tau4 + tau6, tau5])
 
 
-def dynamics(p: Params, state: State, tau) -> State:
-    """``dy/dt`` and ``d^2y/dt^2`` from (5.24) under the knee forces ``tau = (tau4 + tau6, tau5)``."""
+# ------------------------------------------------------- closed forms for the simulation loop
+#
+# The functions below evaluate (5.24) and the bend/swivel quantities with scalar arithmetic on
+# 3-vectors held as tuples of components in the lower body's frame x3y3z3 (= x0y0z0). Dot and
+# cross products do not depend on the basis, so world vectors are represented there: the joint
+# axes and the CoMs then have short closed forms, the lower body's inertia is constant, gravity
+# points along the world z axis ``a1 = R3^T z`` and q1 drops out of the dynamics (yaw
+# invariance). A Python ``int`` 0 or 1 in a tuple is a structural zero or one that the helpers
+# fold away, so the sparsity of the axes costs no arithmetic.
+
+
+def _is(x, v) -> bool:
+    return isinstance(x, int) and x == v
+
+
+def _mul(a, b):
+    if _is(a, 0) or _is(b, 0):
+        return 0
+    if _is(a, 1):
+        return b
+    if _is(b, 1):
+        return a
+    return a * b
+
+
+def _sum(*xs):
+    xs = [x for x in xs if not _is(x, 0)]
+    if not xs:
+        return 0
+    out = xs[0]
+    for x in xs[1:]:
+        out = out + x
+    return out
+
+
+def _sub(a, b):
+    if _is(b, 0):
+        return a
+    if _is(a, 0):
+        return -b
+    return a - b
+
+
+def _dot(a, b):
+    return _sum(*(_mul(x, y) for x, y in zip(a, b, strict=True)))
+
+
+def _cross(a, b):
+    return (_sub(_mul(a[1], b[2]), _mul(a[2], b[1])), _sub(_mul(a[2], b[0]), _mul(a[0], b[2])),
+            _sub(_mul(a[0], b[1]), _mul(a[1], b[0])))
+
+
+def _vadd(*vs):
+    return tuple(_sum(*c) for c in zip(*vs, strict=True))
+
+
+def _vscale(k, a):
+    return tuple(_mul(k, x) for x in a)
+
+
+def _matvec(A, v):
+    return tuple(_dot(row, v) for row in A)
+
+
+_EX = (1, 0, 0)
+_EZ = (0, 0, 1)
+
+
+def _float_zero(x):
+    """A parameter combination that is the Python float 0.0 becomes a structural zero."""
+    return 0 if isinstance(x, float) and x == 0.0 else x
+
+
+def _trig(y):
+    """``(sin q_i, cos q_i)`` of y = (q1, ..., q5) from one ``sin`` call (``cos q = sin(q + pi/2)``)."""
+    sc = jnp.sin(jnp.concatenate([y, y + 0.5 * jnp.pi]))
+    return tuple(sc[i] for i in range(5)), tuple(sc[5 + i] for i in range(5))
+
+
+class _Axes(NamedTuple):
+    """Joint axes and the upper body's frame in x3y3z3 (Tables 5.1-5.2, (5.9), (5.38))."""
+
+    a1: tuple   # z0 (the world z axis): R3^T z = (-s2, c2 s3, c2 c3)
+    a2: tuple   # y1: Rx(-q3) y = (0, c3, -s3)
+    a5: tuple   # y4 = J5: Rx(q4) y = (0, c4, s4)
+    a6: tuple   # x5 = J6 = x6: first column of 0R6 (5.9)
+    a46: tuple  # J4 + J6 (the joint axis of q4 = q6, (5.22)); J4 = x3 = (1, 0, 0)
+    cy: tuple   # y6: second column of 0R6
+    u: tuple    # z6, the upper body's axis (5.11): third column of 0R6
+
+
+def _axes(s, c) -> _Axes:
+    _, s2, s3, s4, s5 = s
+    _, c2, c3, c4, c5 = c
+    s4s5, c4s5 = s4 * s5, c4 * s5
+    w = s4 * c4 * (1.0 + c5)
+    c44, s44 = c4 * c4, s4 * s4
+    return _Axes(a1=(-s2, c2 * s3, c2 * c3), a2=(0, c3, -s3), a5=(0, c4, s4),
+                 a6=(c5, s4s5, -c4s5), a46=(1.0 + c5, s4s5, -c4s5),
+                 cy=(s4s5, c44 - s44 * c5, w), u=(c4s5, -w, c44 * c5 - s44))
+
+
+def _inertia2(p: Params, ax: _Axes):
+    """The upper body's inertia about its CoM in x3y3z3: ``0R6 diag(I2x, I2y, I2z) 0R6^T``,
+    written ``I2y 1 + (I2x - I2y) x6 x6^T + (I2z - I2y) z6 z6^T`` (orthonormal columns)."""
+    kx, kz = _float_zero(p.I2x - p.I2y), _float_zero(p.I2z - p.I2y)
+
+    def e(i, j):
+        return _sum(p.I2y if i == j else 0, _mul(kx, _mul(ax.a6[i], ax.a6[j])),
+                    _mul(kz, _mul(ax.u[i], ax.u[j])))
+
+    xy, xz, yz = e(0, 1), e(0, 2), e(1, 2)
+    return ((e(0, 0), xy, xz), (xy, e(1, 1), yz), (xz, yz, e(2, 2)))
+
+
+def _inertia1(p: Params, v):
+    """The lower body's inertia about its CoM (constant in x3y3z3) applied to ``v``."""
+    return (_mul(p.I1x, v[0]), _mul(p.I1y, v[1]), _mul(_float_zero(p.I1z), v[2]))
+
+
+def _ldl_solve(M, b):
+    """Solve ``M x = b`` for a symmetric positive definite ``M`` (nested lists) by an unrolled
+    ``L D L^T`` factorisation: ``d_j = M_jj - sum_k L_jk^2 d_k``,
+    ``L_ij = (M_ij - sum_k L_ik L_jk d_k) / d_j`` (k < j < i), then the two triangular solves."""
+    n = len(b)
+    L = [[None] * n for _ in range(n)]
+    d, dinv = [], []
+    for j in range(n):
+        ld = [_mul(L[j][k], d[k]) for k in range(j)]
+        col = [_sub(M[i][j], _sum(*(_mul(L[i][k], ld[k]) for k in range(j))))
+               for i in range(j, n)]
+        d.append(col[0])
+        dinv.append(1.0 / col[0])
+        for i in range(j + 1, n):
+            L[i][j] = _mul(col[i - j], dinv[j])
+    z = []
+    for i in range(n):
+        z.append(_sub(b[i], _sum(*(_mul(L[i][k], z[k]) for k in range(i)))))
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = _sub(_mul(z[i], dinv[i]), _sum(*(_mul(L[k][i], x[k]) for k in range(i + 1, n))))
+    return x
+
+
+def _mass_matrix_closed(p: Params, ax: _Axes, I2):
+    """``G^T M G`` (5.24) from the composite inertias about the passive joint O and the knee K.
+
+    A unit acceleration of joint j (zero velocity, no gravity) produces the moment ``J a_j``
+    about its joint's point; ``M_ij`` is its projection on axis ``a_i``. With
+    ``J_O = J1_O + I2 + m2 (|C2|^2 1 - C2 C2^T)`` (both bodies about O),
+    ``H = I2 + m2 ((C2 . r2) 1 - r2 C2^T)`` (moment about O of a rotation about the knee) and
+    ``J_K = I2 + m2 |r2|^2 (1 - z6 z6^T)`` (the upper body about K), ``r2 = lc2 z6``:
+    ``M_ij = a_i^T J_O a_j`` for i, j in (q1, q2, q3), ``a_i^T H b_k`` across, ``b_k^T J_K b_l``
+    with ``a = (a1, a2, x3)``, ``b = (J4 + J6, J5)``.
+    """
+    u = ax.u
+    C2 = (_mul(p.lc2, u[0]), _mul(p.lc2, u[1]), p.l1 + p.lc2 * u[2])
+    r2 = _vscale(p.lc2, u)
+    c2sq = p.l1 * p.l1 + p.lc2 * p.lc2 + 2.0 * p.l1 * p.lc2 * u[2]
+    j1 = (p.I1x + p.m1 * p.lc1 * p.lc1, p.I1y + p.m1 * p.lc1 * p.lc1, _float_zero(p.I1z))
+    JO = tuple(tuple(_sum(I2[i][j], j1[i] if i == j else 0,
+                          _sub(p.m2 * c2sq if i == j else 0, _mul(p.m2, _mul(C2[i], C2[j]))))
+                     for j in range(3)) for i in range(3))
+    c2r2 = p.lc2 * (p.l1 * u[2] + p.lc2)
+    H = tuple(tuple(_sum(I2[i][j], _sub(p.m2 * c2r2 if i == j else 0,
+                                        _mul(p.m2, _mul(r2[i], C2[j]))))
+                    for j in range(3)) for i in range(3))
+    mr = p.m2 * p.lc2 * p.lc2
+    JK = tuple(tuple(_sum(I2[i][j], _sub(mr if i == j else 0, _mul(mr, _mul(u[i], u[j]))))
+                     for j in range(3)) for i in range(3))
+    A = (ax.a1, ax.a2, _EX)
+    Bk = (ax.a46, ax.a5)
+    JA = [_matvec(JO, a) for a in A]
+    HB = [_matvec(H, b) for b in Bk]
+    KB = [_matvec(JK, b) for b in Bk]
+    M = [[None] * 5 for _ in range(5)]
+    for i in range(3):
+        for j in range(i, 3):
+            M[i][j] = M[j][i] = _dot(A[i], JA[j])
+        for k in range(2):
+            M[i][3 + k] = M[3 + k][i] = _dot(A[i], HB[k])
+    for k in range(2):
+        for m in range(k, 2):
+            M[3 + k][3 + m] = M[3 + m][3 + k] = _dot(Bk[k], KB[m])
+    return M
+
+
+def _omegas(ax: _Axes, dy):
+    """Angular velocities of the frames 1, 2, 3 (= the lower body), 4, 5 and 6 (= the upper
+    body) in x3y3z3: each adds its joint's axis times its rate (Tables 5.1-5.2, q6 = q4)."""
+    d1, d2, d3, d4, d5 = (dy[i] for i in range(5))
+    w01 = _vscale(d1, ax.a1)
+    w02 = _vadd(w01, _vscale(d2, ax.a2))
+    w1 = _vadd(w02, _vscale(d3, _EX))
+    w4 = _vadd(w1, _vscale(d4, _EX))
+    w5 = _vadd(w4, _vscale(d5, ax.a5))
+    w2 = _vadd(w5, _vscale(d4, ax.a6))
+    return w01, w02, w1, w4, w5, w2
+
+
+def _bias_closed(p: Params, ax: _Axes, I2, dy):
+    """``G^T N`` (5.24) by Newton–Euler at ``ddy = 0``, moments about O and about the knee.
+
+    Velocities: ``w^(1) = a1 dq1``, ``w^(2) = w^(1) + a2 dq2``, ``w1 = w^(2) + x3 dq3``,
+    ``w^(4) = w1 + x3 dq4``, ``w^(5) = w^(4) + a5 dq5``, ``w2 = w^(5) + a6 dq4`` (each axis is
+    fixed in the frame before it, so its rate is ``w^(k) x a``); accelerations
+    ``alpha1 = (w^(1) x a2) dq2 + (w^(2) x x3) dq3``,
+    ``alpha2 = alpha1 + (w1 x x3 + w^(5) x a6) dq4 + (w^(4) x a5) dq5`` and, for a point r fixed
+    in a body, ``alpha x r + w x (w x r)``. With ``F_i = m_i (a_Ci + g z)``,
+    ``n_i = I_i alpha_i + w_i x I_i w_i``, ``H_K = r2 x F2 + n2`` and
+    ``H_O = C1 x F1 + n1 + K x F2 + H_K``:
+    ``N = (a1 . H_O, a2 . H_O, x3 . H_O, (J4 + J6) . H_K, J5 . H_K)``.
+    """
+    d1, d2, d3, d4, d5 = (dy[i] for i in range(5))
+    w01, w02, w1, w4, w5, w2 = _omegas(ax, dy)
+    al1 = _vadd(_vscale(d2, _cross(w01, ax.a2)), _vscale(d3, _cross(w02, _EX)))
+    al2 = _vadd(al1, _vscale(d4, _vadd(_cross(w1, _EX), _cross(w5, ax.a6))),
+                _vscale(d5, _cross(w4, ax.a5)))
+    r2 = _vscale(p.lc2, ax.u)
+
+    def point_acc(al, w, r):
+        return _vadd(_cross(al, r), _cross(w, _cross(w, r)))
+
+    g1 = _vscale(p.g, ax.a1)
+    acc_ez = point_acc(al1, w1, _EZ)  # the lower body's axis
+    F1 = _vscale(p.m1, _vadd(_vscale(p.lc1, acc_ez), g1))
+    F2 = _vscale(p.m2, _vadd(_vscale(p.l1, acc_ez), point_acc(al2, w2, r2), g1))
+    Iw1 = _inertia1(p, w1)
+    n1 = _vadd(_inertia1(p, al1), _cross(w1, Iw1))
+    n2 = _vadd(_matvec(I2, al2), _cross(w2, _matvec(I2, w2)))
+    HK = _vadd(_cross(r2, F2), n2)
+    HO = _vadd(_cross(_EZ, _vadd(_vscale(p.lc1, F1), _vscale(p.l1, F2))), n1, HK)
+    return (_dot(ax.a1, HO), _dot(ax.a2, HO), HO[0], _dot(ax.a46, HK), _dot(ax.a5, HK))
+
+
+
+def dynamics_matrix_form(p: Params, state: State, tau) -> State:
+    """:func:`dynamics` by assembling :func:`mass_matrix` and :func:`bias` (Newton–Euler on the
+    Jacobians of :func:`kinematics`) and a general linear solve: the reference that the tests
+    compare the closed forms with."""
     y, dy = state.q, state.dq
     M = mass_matrix(p, y)
     Q = jnp.concatenate([jnp.zeros(3, dtype=M.dtype), jnp.asarray(tau, dtype=M.dtype)])
     ddy = jnp.linalg.solve(M, Q - bias(p, y, dy))
     return State(q=dy, dq=ddy)
+
+
+def dynamics(p: Params, state: State, tau) -> State:
+    """``dy/dt`` and ``d^2y/dt^2`` from (5.24) under the knee forces ``tau = (tau4 + tau6, tau5)``.
+
+    Closed forms in the lower body's frame (:func:`_mass_matrix_closed`, :func:`_bias_closed`,
+    one ``sin`` call for all the trigonometry) and an unrolled ``L D L^T`` solve of the 5x5
+    ``G^T M G`` (:func:`_ldl_solve`); equal to :func:`dynamics_matrix_form` to rounding.
+    """
+    y, dy = state.q, state.dq
+    s, c = _trig(y)
+    ax = _axes(s, c)
+    I2 = _inertia2(p, ax)
+    M = _mass_matrix_closed(p, ax, I2)
+    N = _bias_closed(p, ax, I2, dy)
+    tau = jnp.asarray(tau, dtype=jnp.result_type(y))
+    rhs = [_sub(0, N[0]), _sub(0, N[1]), _sub(0, N[2]), tau[0] - N[3], tau[1] - N[4]]
+    return State(q=dy, dq=jnp.stack(_ldl_solve(M, rhs)))
 
 
 def kinetic_energy(p: Params, y, dy) -> jax.Array:
@@ -508,8 +772,9 @@ def knee_from_bend_swivel(psi, sigma) -> tuple[jax.Array, jax.Array]:
     return q4, q5
 
 
-def plane(p: Params, y, eps: float = 1e-6) -> Plane:
-    """The robot-plane quantities of §5.2: psi, sigma, gamma (5.41), theta, phi, X_err (5.42)."""
+def plane_reference(p: Params, y, eps: float = 1e-6) -> Plane:
+    """:func:`plane` from the composed rotation matrices (:func:`bend_swivel_axes`,
+    :func:`com`): the reference for the closed forms of :func:`bend_swivel_frame`."""
     B, S = bend_swivel_axes(y, eps)
     R3 = body_frames(expand(y))[0]
     lw = R3[:, 2]
@@ -529,6 +794,118 @@ def plane(p: Params, y, eps: float = 1e-6) -> Plane:
         S=S,
         com=X,
     )
+
+
+def plane(p: Params, y, eps: float = 1e-6) -> Plane:
+    """The robot-plane quantities of §5.2: psi, sigma, gamma (5.41), theta, phi, X_err (5.42).
+
+    Evaluated in closed form by :func:`bend_swivel_frame` (equal to :func:`plane_reference` to
+    rounding).
+    """
+    return bend_swivel_frame(p, y, None, eps).plane
+
+
+def _where_rsqrt(sq, floor):
+    """``1 / sqrt(sq)`` where ``sq > floor`` (else 1), with finite gradients (double where)."""
+    ok = sq > floor
+    return ok, jax.lax.rsqrt(jnp.where(ok, sq, 1.0))
+
+
+class BendSwivelFrame(NamedTuple):
+    """What the bend–swivel law (5.33)–(5.39) needs at one state, from :func:`bend_swivel_frame`.
+
+    Vectors are 3-tuples of components in the lower body's frame x3y3z3 (dot products with them
+    are those of the fixed-frame vectors).
+    """
+
+    plane: Plane      # the robot-plane quantities of :func:`plane`
+    cos_upper: jax.Array  # cos(phi + psi): the gravity term of (5.33)
+    Bw_x: jax.Array   # fixed-frame x and y of B~ (5.31): theta = atan2(Bw_x, -Bw_y)
+    Bw_y: jax.Array
+    B: tuple          # bend axis (5.14), guarded unit vector (:func:`safe_unit`)
+    S: tuple          # swivel axis (5.16), guarded unit vector
+    J46: tuple        # J4 + J6 (5.38)
+    J5: tuple
+    L: tuple | None   # angular momentum about the passive joint (5.26); None without dy
+    dL: tuple | None  # its rates from the gravity moment (5.28)
+    ddL: tuple | None
+
+
+def bend_swivel_frame(p: Params, y, dy=None, eps: float = 1e-6) -> BendSwivelFrame:
+    """Closed forms of :func:`plane`, :func:`angular_momentum`, :func:`angular_momentum_rates`
+    and :func:`joint_axes` for the controller loop, from one ``sin`` call.
+
+    In x3y3z3 the lower body is ``l = z3`` and the upper body ``u = z6`` (third column of
+    (5.9)); ``l x u = (-u_y, u_x, 0)`` has length ``sin psi`` and ``|l - u|^2`` is the swivel
+    axis' squared length, normalised as in :func:`safe_unit` (tolerance ``eps``). With
+    ``e ~ a1 x B`` (``a1`` the world z axis) and ``n = B x e``, ``l . e ~ a1_x B_y - a1_y B_x``
+    and ``l . n ~ a1_z |B|^2`` (B has no z3 component), so ``phi`` is their angle and
+    ``cos(phi + psi) = cos(phi) u_z - sin(phi) sin(psi)``. The momentum terms:
+    ``L = J1_O w1 + I2 w2 + m2 C2 x v2`` with ``v2 = w1 x C2 + (w2 - w1) x r2``,
+    ``dL = g (a1 x c X)`` and ``ddL = g (a1 x c dX)`` (5.28).
+    """
+    s, c = _trig(y)
+    ax = _axes(s, c)
+    ux, uy, uz = ax.u
+    tiny = min(1e-24, eps * eps)
+    # bend axis and bend angle (5.13)-(5.15)
+    sq_b = ux * ux + uy * uy
+    ok_b, r_b = _where_rsqrt(sq_b, tiny)
+    spsi = jnp.where(sq_b > 1e-24, sq_b * r_b, 0.0)
+    k_b = jnp.where(sq_b > eps * eps, r_b, 1.0 / eps)
+    B = (-uy * k_b, ux * k_b, 0)
+    psi = _safe_atan2(spsi, uz)
+    # swivel axis (5.16)
+    lz = 1.0 - uz
+    sq_s = sq_b + lz * lz
+    ok_s, r_s = _where_rsqrt(sq_s, eps * eps)
+    k_s = jnp.where(ok_s, r_s, 1.0 / eps)
+    S = (-ux * k_s, -uy * k_s, lz * k_s)
+    # the robot plane: phi and cos(phi + psi)
+    a1 = ax.a1
+    le = a1[0] * B[1] - a1[1] * B[0]
+    ln = a1[2] * (B[0] * B[0] + B[1] * B[1])
+    sq_p = le * le + ln * ln
+    ok_p, r_p = _where_rsqrt(sq_p, 0.0)
+    cos_upper = jnp.where(ok_p, (le * uz - ln * spsi) * r_p, uz)
+    phi = _safe_atan2(ln, le)
+    # fixed-frame vectors: rows of R3 = Rz(q1) Ry(q2) Rx(q3)
+    s1, s2, s3 = s[0], s[1], s[2]
+    c1, c2, c3 = c[0], c[1], c[2]
+    s2s3, s2c3 = s2 * s3, s2 * c3
+    row0 = (c1 * c2, c1 * s2s3 - s1 * c3, c1 * s2c3 + s1 * s3)
+    row1 = (s1 * c2, s1 * s2s3 + c1 * c3, s1 * s2c3 - c1 * s3)
+    R3 = (row0, row1, a1)
+    Bw_x, Bw_y = _dot(row0, B), _dot(row1, B)
+    theta = _safe_atan2(Bw_x, -Bw_y)
+    Bz = _dot(a1, B)
+    gamma = jnp.arcsin(jnp.clip(Bz, -1.0, 1.0))
+    # CoM (times the total mass) and the balance error (5.42)
+    m_c = p.m1 + p.m2
+    cX = (p.m2 * p.lc2 * ux, p.m2 * p.lc2 * uy, p.m1 * p.lc1 + p.m2 * (p.l1 + p.lc2 * uz))
+    ev = _cross(a1, B)
+    ok_e, r_e = _where_rsqrt(_dot(ev, ev), eps * eps)
+    k_e = jnp.where(ok_e, r_e, 1.0 / eps)
+    x_err = _dot(cX, ev) * k_e / m_c
+    vec = lambda v: jnp.stack([_dot(row, v) for row in R3])  # noqa: E731
+    pl = Plane(psi=psi, sigma=_safe_atan2(uy, ux), gamma=gamma, theta=theta, phi=phi,
+               x_err=x_err, B=vec(B), S=vec(S), com=vec(cX) / m_c)
+    L = dL = ddL = None
+    if dy is not None:
+        d1, d2, d3, d4, d5 = (dy[i] for i in range(5))
+        w1 = _omegas(ax, dy)[2]
+        wr = _vadd(_vscale(d4, ax.a46), _vscale(d5, ax.a5))
+        r2 = _vscale(p.lc2, ax.u)
+        C2 = (r2[0], r2[1], p.l1 + r2[2])
+        v2 = _vadd(_cross(w1, C2), _cross(wr, r2))
+        I2 = _inertia2(p, ax)
+        j1 = (p.I1x + p.m1 * p.lc1 * p.lc1, p.I1y + p.m1 * p.lc1 * p.lc1, _float_zero(p.I1z))
+        L = _vadd(tuple(_mul(j, w) for j, w in zip(j1, w1, strict=True)),
+                  _matvec(I2, _vadd(w1, wr)), _vscale(p.m2, _cross(C2, v2)))
+        cdX = _vadd(_vscale(p.m1 * p.lc1, _cross(w1, _EZ)), _vscale(p.m2, v2))
+        dL = _vscale(p.g, _cross(a1, cX))
+        ddL = _vscale(p.g, _cross(a1, cdX))
+    return BendSwivelFrame(pl, cos_upper, Bw_x, Bw_y, B, S, ax.a46, ax.a5, L, dL, ddL)
 
 
 def q_from_plane(p: Params, psi, gamma, x_err, theta, q1=0.0) -> jax.Array:

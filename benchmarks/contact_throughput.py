@@ -29,7 +29,8 @@ calls, a single call where one takes longer than 20 s):
   B = 1 and 1 000;
 * ``b2d``: the 2D balancer's 3-s straightening (p = 7, dt = 1e-3), B = 1 and 1 000: the
   yardstick;
-* ``sharded``: the B = 64 plant and hop batches split over all cores as host devices
+* ``sharded``: the B = 64 plant and hop batches and the B = 1 000 2D batch split over all cores
+  as host devices
   (``--xla_force_host_platform_device_count``, ``NamedSharding`` over a 1-D mesh), the
   like-for-like comparison with numba's ``prange``.
 
@@ -230,9 +231,8 @@ def _b2d_workloads(quick):
 
 
 def _sharded_workloads(quick):
-    """The B = 64 plant and hop batches split over every local device (``jax.sharding``)."""
+    """The B = 64 plant and hop batches and the 2D batch split over every local device."""
     import jax
-    import jax.numpy as jnp
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     mesh = Mesh(np.asarray(jax.devices()), ("batch",))
@@ -243,6 +243,10 @@ def _sharded_workloads(quick):
                    tuple(jax.device_put(a, shard) for a in args), B)
     for name, fn, args, B in _hop_workloads(quick):
         if name == "hop_b64":
+            yield (f"{name}_{len(jax.devices())}dev", fn,
+                   tuple(jax.device_put(a, shard) for a in args), B)
+    for name, fn, args, B in _b2d_workloads(quick):
+        if B > 1:
             yield (f"{name}_{len(jax.devices())}dev", fn,
                    tuple(jax.device_put(a, shard) for a in args), B)
 
@@ -273,7 +277,8 @@ def worker(tree: str, quick: bool, repeats: int, only: list[str] | None) -> dict
                 res["workloads"][name] = {"error": f"{type(e).__name__}: {e}"[:300]}
                 print(f"  {name}: {type(e).__name__}", file=sys.stderr, flush=True)
                 continue
-            n = STEPS[gname] or (PLANT_STEPS if name.startswith("plant") else HOP_STEPS)
+            n = STEPS[gname] or STEPS[next(g for g in ("plant", "b2d", "hop")
+                                          if name.startswith(g))]
             r.update(batch=B, steps_per_trajectory=n, per_trajectory_s=r["run_s"] / B,
                      per_step_ns=r["run_s"] / (B * n) * 1e9,
                      trajectory_steps_per_s=B * n / r["run_s"])
@@ -429,6 +434,10 @@ def summarise(cur: dict, base: dict | None, peer: dict | None) -> dict:
     if hop64 and "b2d_b1000" in w:
         s["hop_batch_over_b2d_batch"] = run(hop64[0]) / run("b2d_b1000")
         s["hop_batch_name"] = hop64[0]
+    n_dev = [k for k in w if k.startswith("hop_b64_") and k.endswith("dev")]
+    b2d_dev = [k for k in w if k.startswith("b2d_b1000_") and k.endswith("dev")]
+    if n_dev and b2d_dev:
+        s["hop_batch_over_b2d_batch_sharded"] = run(n_dev[0]) / run(b2d_dev[0])
     if "hop_jacfwd" in w:
         s["jacfwd_over_forward"] = run("hop_jacfwd") / run("hop_b1")
         s["grad_over_forward"] = run("hop_grad") / run("hop_b1")

@@ -28,7 +28,9 @@ test-all: $(STAMP)
 	$(BIN)/python -m pytest -q -m 'slow or not slow'
 
 bench: $(STAMP)
+	$(BIN)/python -m pip install -e '.[bench]'
 	$(BIN)/python benchmarks/throughput.py --json $(OUT)/bench_throughput.json
+	$(BIN)/python benchmarks/contact_throughput.py --json $(OUT)/bench_contact.json
 
 lint: $(STAMP)
 	$(BIN)/ruff check jaxbal experiments tests benchmarks

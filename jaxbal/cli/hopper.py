@@ -32,7 +32,7 @@ def _optimise_launch(args) -> int:
                              "launch pole, or one searched in a range)")
         if not 0 < prange[0] < prange[1]:
             raise ValueError(f"--search-launch-pole LO HI needs 0 < LO < HI, got {prange}")
-    params, _ = hop.load_params(args.config)
+    params, sim_cfg = hop.load_params(args.config)
     _, jac_fn = make_hop_fn(params, hop_length=args.hop_length, pole_track=args.launch_pole,
                             search_pole=prange is not None)
     res = search_launch(jac_fn, args.hop_length, tol=args.tol, seed=args.seed,
@@ -50,6 +50,11 @@ def _optimise_launch(args) -> int:
     rec["hop_length_target_m"] = args.hop_length
     rec["launch_pole"] = pole
     rec["launch_pole_searched"] = prange is not None
+    if res.eta is not None:
+        # the search runs at its coarser step (h = 1e-4 s); the found state is checked again at
+        # the converged step of the config (configs/hopper2d.toml [simulation])
+        rec["at_config_step"] = _recheck(params, sim_cfg, np.asarray(res.eta), args.hop_length,
+                                         pole)
     (out / "launch.json").write_text(json.dumps(rec, indent=2))
     import matplotlib
 
@@ -84,6 +89,23 @@ def _optimise_launch(args) -> int:
           f"(launch pole {pole:.4g}; hop {res.hop_length_m:.4f} m, rebalanced: "
           f"{res.rebalanced}) -> {out}")
     return 1
+
+
+def _recheck(params, sim, eta, hop_length, pole) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from jaxbal.hopsim import default_settings, hop_summary, simulate_hop
+
+    s = default_settings(eta_d=jnp.asarray(eta), hop_length=hop_length, pole_track=pole)
+    summ = jax.jit(lambda: hop_summary(params, simulate_hop(
+        params, s, h=sim["h"], period=sim["period"], launch_duration=sim["launch_duration"],
+        save_every=100, checkpoint=False)))()
+    return {"h_s": sim["h"], "period_s": sim["period"],
+            "launch_duration_s": sim["launch_duration"],
+            "hop_length_m": float(summ["hop_length_m"]),
+            "rebalanced": bool(summ["rebalanced"]),
+            "landing_capture_error_m": float(summ["landing_capture_error_m"])}
 
 
 def register(sub) -> None:

@@ -253,10 +253,7 @@ def terms(p: b3.Params, state: b3.State, command: Command3D, swivel: SwivelGains
     fr = b3.bend_swivel_frame(p, y, dy, eps)
     pl = fr.plane
     swivel = blend_gains(swivel, pl.gamma)
-    p2 = b3.planar_params(p)
-    gains = momentum.pole_placement(p2, command.psi_d, pole)
-    L_d = momentum.desired_momentum(p2, command.psi_d, command.dpsi_d) if tracking else 0.0
-    c5 = p.m2 * p.lc2
+    gains, L_d, c5 = _bend_law(p, command, pole, tracking)
     dot = b3._dot
     tau_b = (gains.kdd * dot(fr.ddL, fr.B) + gains.kd * dot(fr.dL, fr.B)
              + gains.kp * (dot(fr.L, fr.B) - L_d) + gains.ks * (command.psi_d - pl.psi)
@@ -273,6 +270,15 @@ def terms(p: b3.Params, state: b3.State, command: Command3D, swivel: SwivelGains
     return Terms(tau_b, tau_s, tau46, tau5, pl)
 
 
+def _bend_law(p: b3.Params, command: Command3D, pole, tracking: bool):
+    """Gains of the bend law (5.33) (the planar law (3.11) at ``psi_d``, poles at ``-pole``),
+    ``L_d`` (3.33) and ``c5`` of the planar model."""
+    p2 = b3.planar_params(p)
+    gains = momentum.pole_placement(p2, command.psi_d, pole)
+    L_d = momentum.desired_momentum(p2, command.psi_d, command.dpsi_d) if tracking else 0.0
+    return gains, L_d, p.m2 * p.lc2
+
+
 def _sincos(a):
     """``(sin a, cos a)`` from one ``sin`` call."""
     sc = jnp.sin(jnp.stack([a, a + 0.5 * jnp.pi]))
@@ -281,26 +287,16 @@ def _sincos(a):
 
 def terms_reference(p: b3.Params, state: b3.State, command: Command3D, swivel: SwivelGains,
                     pole=7.0, tracking: bool = True, eps: float = PLANE_EPS) -> Terms:
-    """:func:`terms` from the fixed-frame functions of :mod:`jaxbal.robots.balancer3d`
-    (:func:`~jaxbal.robots.balancer3d.plane_reference`, ``angular_momentum``,
-    ``angular_momentum_rates``, ``joint_axes``): the reference the tests compare with.
-
-    Args:
-        p: the controller's model of the robot.
-        swivel: k1…k4, or a :class:`ScheduledSwivel` (blended at the current tilt).
-        pole: the bend law's four closed-loop poles are placed at ``-pole`` (§3.4).
-        tracking: include ``L_d`` (3.33) for a moving ``psi_d``.
-        eps: tolerance on ``sin psi`` of the guarded bend/swivel axes.
-    """
+    """:func:`terms` (same arguments) from the fixed-frame functions of
+    :mod:`jaxbal.robots.balancer3d` (:func:`~jaxbal.robots.balancer3d.plane_reference`,
+    ``angular_momentum``, ``angular_momentum_rates``, ``joint_axes``): the reference the tests
+    compare with."""
     y, dy = state.q, state.dq
     pl = b3.plane_reference(p, y, eps)
     swivel = blend_gains(swivel, pl.gamma)
     L = b3.angular_momentum(p, y, dy)
     dL, ddL = b3.angular_momentum_rates(p, y, dy)
-    p2 = b3.planar_params(p)
-    gains = momentum.pole_placement(p2, command.psi_d, pole)
-    L_d = momentum.desired_momentum(p2, command.psi_d, command.dpsi_d) if tracking else 0.0
-    c5 = p.m2 * p.lc2
+    gains, L_d, c5 = _bend_law(p, command, pole, tracking)
     tau_b = (gains.kdd * (ddL @ pl.B) + gains.kd * (dL @ pl.B) + gains.kp * (L @ pl.B - L_d)
              + gains.ks * (command.psi_d - pl.psi) + c5 * p.g * jnp.cos(pl.phi + pl.psi))
     tau_s = (swivel.k1 * (ddL @ pl.S) + swivel.k2 * (dL @ pl.S) + swivel.k3 * (L @ pl.S)

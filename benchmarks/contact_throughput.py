@@ -457,10 +457,31 @@ def summarise(cur: dict, base: dict | None, peer: dict | None) -> dict:
                                                     / w["b2d_b1000"]["per_step_ns"])
     if base and "workloads" in base:
         s["speedup_vs_baseline"] = _ratios(cur, base)
+        agree = {}
+        for name, r in w.items():
+            b = base["workloads"].get(name, {})
+            if "hop_length_m" in r and "hop_length_m" in b:
+                a_, b_ = np.asarray(r["hop_length_m"]), np.asarray(b["hop_length_m"])
+                ok = np.isfinite(a_) & np.isfinite(b_)
+                agree[name] = {"max_abs_diff_hop_length_m": float(np.max(np.abs(a_ - b_)[ok]))
+                               if ok.any() else float("nan"),
+                               "rebalanced": [r["rebalanced"], b["rebalanced"]]}
+        s["agreement_vs_baseline"] = agree
         bw = base["workloads"]
         if hop64 and "b2d_b1000" in bw and hop64[0] in bw:
             s["baseline_hop_batch_over_b2d_batch"] = run(hop64[0], bw) / run("b2d_b1000", bw)
     return s
+
+
+def _strip_lists(result: dict) -> None:
+    """Drop the per-trajectory values once the summary has compared them (keeps the file small)."""
+    for part in ("current", "baseline"):
+        for r in result.get(part, {}).get("workloads", {}).values():
+            for key in ("hop_length_m", "final_q"):
+                r.pop(key, None)
+    for r in (result.get("numba") or {}).values():
+        if isinstance(r, dict):
+            r.pop("final_q", None)
 
 
 def main(argv=None) -> int:
@@ -527,6 +548,7 @@ def main(argv=None) -> int:
     if "workloads" in result["current"]:
         result["summary"] = summarise(result["current"], base, peer)
     result["wall_s"] = time.perf_counter() - t_all
+    _strip_lists(result)
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmpf = out.with_name(out.name + ".tmp")

@@ -102,34 +102,44 @@ def numpy_model():
     return float(P.g), k, gn
 
 
-def numpy_rhs(y, g, k, gn):
-    q1, q2, d1, d2 = y
+def make_rhs(g, k, gn, lib=np):
+    """The closed loop's right-hand side ``(q1, q2, d1, d2) -> (d1, d2, dd1, dd2)``, shared by
+    the peers: ``lib`` = ``numpy`` for batch arrays, ``math`` for one trajectory (scipy), and
+    the same function compiled by numba."""
     c, c1, c2, c3, c4, c5 = k["c"], k["c1"], k["c2"], k["c3"], k["c4"], k["c5"]
-    cq2, sq2 = np.cos(q2), np.sin(q2)
-    c1q, s1q = np.cos(q1), np.sin(q1)
-    c12, s12 = np.cos(q1 + q2), np.sin(q1 + q2)
-    X = (c4 * c1q + c5 * c12) / c
-    dX = -(c4 * s1q * d1 + c5 * s12 * (d1 + d2)) / c
-    m11 = c1 + c2 + 2 * c3 * cq2
-    m12 = c2 + c3 * cq2
-    L = m11 * d1 + m12 * d2
-    tau = (-gn["kv"] * dX - gn["kx"] * X + gn["kp"] * L + gn["ks"] * (gn["q2d"] - q2)
-           + c5 * g * c12)
-    h1 = -(2 * c3 * sq2 * d1 * d2 + c3 * sq2 * d2**2) + c4 * g * c1q + c5 * g * c12
-    h2 = c3 * sq2 * d1**2 + c5 * g * c12
-    r1, r2 = -h1, tau - h2
-    det = m11 * c2 - m12**2
-    return np.stack([d1, d2, (c2 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
+    kv, kx, kp, ks, q2d = gn["kv"], gn["kx"], gn["kp"], gn["ks"], gn["q2d"]
+    cos, sin = lib.cos, lib.sin
+
+    def rhs(q1, q2, d1, d2):
+        cq2, sq2 = cos(q2), sin(q2)
+        c1q, s1q = cos(q1), sin(q1)
+        c12, s12 = cos(q1 + q2), sin(q1 + q2)
+        X = (c4 * c1q + c5 * c12) / c
+        dX = -(c4 * s1q * d1 + c5 * s12 * (d1 + d2)) / c
+        m11 = c1 + c2 + 2 * c3 * cq2
+        m12 = c2 + c3 * cq2
+        tau = -kv * dX - kx * X + kp * (m11 * d1 + m12 * d2) + ks * (q2d - q2) + c5 * g * c12
+        r1 = (2 * c3 * sq2 * d1 * d2 + c3 * sq2 * d2 * d2) - c4 * g * c1q - c5 * g * c12
+        r2 = tau - c3 * sq2 * d1 * d1 - c5 * g * c12
+        det = m11 * c2 - m12 * m12
+        return d1, d2, (c2 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+
+    return rhs
 
 
 def run_numpy(q, dq, g, k, gn):
     y = np.concatenate([q.T, dq.T])  # (4, B)
     h = DT
+    rhs = make_rhs(g, k, gn)
+
+    def f(y):
+        return np.stack(rhs(*y))
+
     for _ in range(N_STEPS):
-        k1 = numpy_rhs(y, g, k, gn)
-        k2 = numpy_rhs(y + 0.5 * h * k1, g, k, gn)
-        k3 = numpy_rhs(y + 0.5 * h * k2, g, k, gn)
-        k4 = numpy_rhs(y + h * k3, g, k, gn)
+        k1 = f(y)
+        k2 = f(y + 0.5 * h * k1)
+        k3 = f(y + 0.5 * h * k2)
+        k4 = f(y + h * k3)
         y = y + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
     return y[:2].T
 
@@ -141,26 +151,10 @@ def time_numba(q, dq, repeats):
         import numba
     except ImportError:
         return None
-    g, k, gn = numpy_model()
-    c, c1, c2, c3, c4, c5 = k["c"], k["c1"], k["c2"], k["c3"], k["c4"], k["c5"]
-    kv, kx, kp, ks, q2d = gn["kv"], gn["kx"], gn["kp"], gn["ks"], gn["q2d"]
+    import math
 
-    @numba.njit(inline="always")
-    def rhs(q1, q2, d1, d2):
-        cq2, sq2 = np.cos(q2), np.sin(q2)
-        c1q, s1q = np.cos(q1), np.sin(q1)
-        c12, s12 = np.cos(q1 + q2), np.sin(q1 + q2)
-        X = (c4 * c1q + c5 * c12) / c
-        dX = -(c4 * s1q * d1 + c5 * s12 * (d1 + d2)) / c
-        m11 = c1 + c2 + 2 * c3 * cq2
-        m12 = c2 + c3 * cq2
-        L = m11 * d1 + m12 * d2
-        tau = -kv * dX - kx * X + kp * L + ks * (q2d - q2) + c5 * g * c12
-        h1 = -(2 * c3 * sq2 * d1 * d2 + c3 * sq2 * d2 * d2) + c4 * g * c1q + c5 * g * c12
-        h2 = c3 * sq2 * d1 * d1 + c5 * g * c12
-        r1, r2 = -h1, tau - h2
-        det = m11 * c2 - m12 * m12
-        return d1, d2, (c2 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+    g, k, gn = numpy_model()
+    rhs = numba.njit(inline="always")(make_rhs(g, k, gn, math))
 
     def integrate(Y, n, h):
         for i in numba.prange(Y.shape[0]):
@@ -216,24 +210,8 @@ def scalar_rhs(g, k, gn):
     scalars, so scipy gets its best simple right-hand side)."""
     import math
 
-    c, c1, c2, c3, c4, c5 = k["c"], k["c1"], k["c2"], k["c3"], k["c4"], k["c5"]
-    kv, kx, kp, ks, q2d = gn["kv"], gn["kx"], gn["kp"], gn["ks"], gn["q2d"]
-
-    def f(t, y):
-        q1, q2, d1, d2 = y
-        cq2, sq2 = math.cos(q2), math.sin(q2)
-        c12, s12 = math.cos(q1 + q2), math.sin(q1 + q2)
-        X = (c4 * math.cos(q1) + c5 * c12) / c
-        dX = -(c4 * math.sin(q1) * d1 + c5 * s12 * (d1 + d2)) / c
-        m11 = c1 + c2 + 2 * c3 * cq2
-        m12 = c2 + c3 * cq2
-        tau = -kv * dX - kx * X + kp * (m11 * d1 + m12 * d2) + ks * (q2d - q2) + c5 * g * c12
-        r1 = (2 * c3 * sq2 * d1 * d2 + c3 * sq2 * d2**2) - c4 * g * math.cos(q1) - c5 * g * c12
-        r2 = tau - c3 * sq2 * d1**2 - c5 * g * c12
-        det = m11 * c2 - m12**2
-        return [d1, d2, (c2 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det]
-
-    return f
+    rhs = make_rhs(g, k, gn, math)
+    return lambda t, y: rhs(*y)
 
 
 def time_scipy(q, dq, n_sub):

@@ -251,8 +251,8 @@ def _sharded_workloads(quick):
                    tuple(jax.device_put(a, shard) for a in args), B)
 
 
-STEPS = {"hop": HOP_STEPS, "plant": PLANT_STEPS, "b3d": 5000, "wheel": 3000, "b2d": 3000,
-         "sharded": None}
+#: RK4 steps per trajectory, by the workload name's first word
+STEPS = {"hop": HOP_STEPS, "plant": PLANT_STEPS, "b3d": 5000, "wheel": 3000, "b2d": 3000}
 
 
 def worker(tree: str, quick: bool, repeats: int, only: list[str] | None) -> dict:
@@ -277,8 +277,7 @@ def worker(tree: str, quick: bool, repeats: int, only: list[str] | None) -> dict
                 res["workloads"][name] = {"error": f"{type(e).__name__}: {e}"[:300]}
                 print(f"  {name}: {type(e).__name__}", file=sys.stderr, flush=True)
                 continue
-            n = STEPS[gname] or STEPS[next(g for g in ("plant", "b2d", "hop")
-                                          if name.startswith(g))]
+            n = STEPS[name.split("_")[0]]
             r.update(batch=B, steps_per_trajectory=n, per_trajectory_s=r["run_s"] / B,
                      per_step_ns=r["run_s"] / (B * n) * 1e9,
                      trajectory_steps_per_s=B * n / r["run_s"])

@@ -53,6 +53,9 @@ def tracking_gains_cs(body: b2d.Params, cos_q2, sin_q2, pole):
     (3.13) matched to ``s (s + p)^3``: ``kdd = 3 p a / (g K)``, ``kd = (3 p^2 a - beta) / (g K)``,
     ``kp = p^3 a / (g K)``, ``kv = c g kdd``, ``kx = c g kd`` with a, K, beta of (3.14).
     """
+    # written out with one reciprocal rather than through momentum's general gain formula
+    # (four divisions): this runs at every controller tick, and the general form made the
+    # single hop 1.6x slower (0.20 -> 0.32 s, benchmarks/contact_throughput.py)
     k = b2d.coefficients(body)
     t = mom.config_terms_cs(body, cos_q2, sin_q2)
     inv_gK = 1.0 / (body.g * t.K)
@@ -272,7 +275,6 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
     table = _reference_table(body, ref, settings.pole_track)
     n_ref = ref.q.shape[0]
     eta_d = settings.eta_d
-    inv_den = 1.0 / jnp.where(jnp.abs(eta_d) > 1e-12, jnp.abs(eta_d), 1.0)  # of tep()
 
     def controller(t, x: hop.HopperState, c: HopPhase, args):
         y = x.q[1]
@@ -295,10 +297,7 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
             launch_q2=jnp.where(start_flight, x.q[3], c.launch_q2),
             vy_switch=jnp.where(start_flight, vG[1], c.vy_switch),
         )
-        # (a sum of four terms written out: a reduction here costs more than the tick's law)
-        tep_now = (jnp.abs(eta[0] - eta_d[0]) * inv_den[0] + jnp.abs(eta[1] - eta_d[1]) * inv_den[1]
-                   + jnp.abs(eta[2] - eta_d[2]) * inv_den[2]
-                   + jnp.abs(eta[3] - eta_d[3]) * inv_den[3])
+        tep_now = tep(eta, eta_d)
         better = launching & (tep_now < c.tep_min)
         c = c._replace(tep_min=jnp.where(better, tep_now, c.tep_min),
                        eta_actual=jnp.where(better, eta, c.eta_actual),

@@ -182,11 +182,8 @@ def gains_from_coefficients(p: b2d.Params, q2d, s3, s2, s1, s0) -> Gains:
 
 
 def _gains_from_coeffs(p, q2d, s3, s2, s1, s0) -> Gains:
-    return _gains_from_terms(p, q2d, config_terms(p, q2d), s3, s2, s1, s0)
-
-
-def _gains_from_terms(p, q2d, t: ConfigTerms, s3, s2, s1, s0) -> Gains:
     k = b2d.coefficients(p)
+    t = config_terms(p, q2d)
     gK = p.g * t.K
     ks = t.a * s0 / t.gamma2
     kdd = t.a * s3 / gK

@@ -10,6 +10,7 @@ parameters.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -132,12 +133,45 @@ def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=None, 
         ref = ref._replace(k_cut=jnp.zeros_like(ref.k_cut))
         x0 = hop.stance_state(params, settings.eta_d[:2], settings.eta_d[2:], settled=False)
     n_periods = int(round((max_launch + t_after) / period))
-    ctrl = hc.hop_controller(params, settings, ref, feedforward=feedforward)
-    traj = sampled_rollout(lambda t, x, u, a: hop.dynamics(params, x, u), ctrl, x0,
-                           hc.initial_phase(), period=period, n_substeps=n_sub,
-                           n_periods=n_periods, save_every=save_every, checkpoint=checkpoint,
-                           bound=1e4, save_controller=save_controller)
+    plant = lambda t, x, u, a: hop.dynamics(params, x, u)  # noqa: E731
+    run = functools.partial(sampled_rollout, plant, period=period, n_substeps=n_sub,
+                            save_every=save_every, checkpoint=checkpoint, bound=1e4,
+                            save_controller=save_controller)
+    # with a fixed launch duration the planned lift-off is the known instant k_launch: the
+    # ticks before it run the launch-only controller, the rest the controller without the
+    # launch law (the same hop, with less work per tick), as two scans
+    k_launch = (0 if from_launch_state or launch_duration is None
+                else min(int(round(launch_duration / period)), n_ref_max))
+    if 0 < k_launch < n_periods and k_launch % save_every == 0:
+        first = run(hc.hop_controller(params, settings, ref, feedforward=feedforward,
+                                      stage="launch"), x0, hc.initial_phase(),
+                    n_periods=k_launch)
+        rest = run(hc.hop_controller(params, settings, ref, feedforward=feedforward,
+                                     stage="after"),
+                   jax.tree_util.tree_map(lambda a: a[-1], first.ys), first.c_final,
+                   n_periods=n_periods - k_launch, first_period=k_launch)
+        traj = _join(first, rest)
+    else:
+        traj = run(hc.hop_controller(params, settings, ref, feedforward=feedforward), x0,
+                   hc.initial_phase(), n_periods=n_periods)
     return HopRun(traj=traj, ref=ref, settings=settings)
+
+
+def _join(first: Trajectory, rest: Trajectory) -> Trajectory:
+    """One trajectory from two consecutive sampled rollouts (``rest`` starts at ``first``'s
+    end). The control recorded at the joint is ``rest``'s (``first``'s last one is evaluated by
+    its own controller there and not applied)."""
+    def cat(a, b):
+        return jnp.concatenate([a, b[1:]], axis=0)
+
+    cs = (None if first.cs is None
+          else jax.tree_util.tree_map(cat, first.cs, rest.cs))
+    return Trajectory(ts=cat(first.ts, rest.ts), ys=jax.tree_util.tree_map(cat, first.ys, rest.ys),
+                      us=jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[:-1], b], 0),
+                                                first.us, rest.us),
+                      diverged=first.diverged | rest.diverged,
+                      t_diverged=jnp.minimum(first.t_diverged, rest.t_diverged), cs=cs,
+                      c_final=rest.c_final)
 
 
 def continue_hop(params: hop.HopperParams, run: HopRun, t_more: float, *, h=None, period=None,

@@ -143,7 +143,9 @@ def _append(ys, y):
     return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]], axis=0), ys, y)
 
 
-def _sample_times(t0, step, n_out: int, save_every: int, rem: int):
+def _sample_times(t0, step, n_out: int, save_every: int, rem: int, first: int = 0):
+    if first:
+        t0 = t0 + first * step
     ts = t0 + step * save_every * jnp.arange(n_out + 1)
     if rem:
         ts = jnp.concatenate([ts, (t0 + step * (n_out * save_every + rem))[None]])
@@ -230,6 +232,7 @@ def sampled_rollout(
     checkpoint: bool = False,
     bound: float = float("inf"),
     save_controller: bool = False,
+    first_period: int = 0,
 ) -> Trajectory:
     """Sampled-data closed loop: discrete controller with zero-order hold, RK4 plant substeps.
 
@@ -252,6 +255,11 @@ def sampled_rollout(
         save_every: keep every k-th sampling instant.
         checkpoint, bound: as in :func:`rollout`.
         save_controller: also keep the controller state at each saved instant (``cs``).
+        first_period: index of the first sampling instant (static int): the loop runs the
+            instants ``t0 + k * period`` for ``k = first_period ... first_period + n_periods -
+            1``, with ``x0, c0`` the states at the first of them. A run split in two at instant
+            ``K`` (the second part with ``first_period=K`` and the first part's final states)
+            evaluates the same instants as one run.
 
     Returns:
         A :class:`Trajectory` with ``n_periods // save_every + 1`` samples (one more, the
@@ -262,6 +270,8 @@ def sampled_rollout(
     n_out, rem = _check_counts(n_periods, save_every, "n_periods")
     if not isinstance(n_substeps, int) or n_substeps < 1:
         raise ValueError(f"n_substeps must be a positive integer, got {n_substeps!r}")
+    if not isinstance(first_period, int) or first_period < 0:
+        raise ValueError(f"first_period must be a non-negative integer, got {first_period!r}")
     t0 = jnp.asarray(t0, dtype=jnp.result_type(float))
     period = jnp.asarray(period, dtype=t0.dtype)
     h = period / n_substeps
@@ -281,7 +291,7 @@ def sampled_rollout(
 
     def make_segment(length):
         def segment(carry, j):
-            idx = j * save_every + jnp.arange(length)
+            idx = first_period + j * save_every + jnp.arange(length)
             carry, us = lax.scan(period_step, carry, idx)
             # the saved sample is the state at the end of the segment; the control recorded with it
             # is the one computed at the segment's first instant (so it pairs with the state saved
@@ -304,9 +314,9 @@ def sampled_rollout(
     x_end, c_end, ok, t_bad = carry
     xs, us = outs[0], outs[1]
     cs = _stack0(c0, outs[2]) if save_controller else None
-    t_end = t0 + n_periods * period
+    t_end = t0 + (first_period + n_periods) * period
     u_end, _ = controller(t_end, x_end, c_end, args)
     us = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]], axis=0), us, u_end)
-    ts = _sample_times(t0, period, n_out, save_every, rem)
+    ts = _sample_times(t0, period, n_out, save_every, rem, first_period)
     return Trajectory(ts=ts, ys=_stack0(x0, xs), us=us, diverged=~ok, t_diverged=t_bad, cs=cs,
                       c_final=c_end)

@@ -144,3 +144,38 @@ def test_commands_rates_and_bad_input():
         commands.steps([1.0], [0.1, 0.2], initial=0.0)
     with pytest.raises(ValueError, match="times must increase"):
         commands.piecewise_linear([0.0, 0.0], [1.0, 2.0])
+
+
+def test_sampled_rollout_split_at_an_instant_equals_one_run():
+    # a time-varying plant and a controller that reads t: the second part, started at
+    # first_period = K from the first part's final states, evaluates the same instants
+    plant = lambda t, x, u, a: -x + u + jnp.sin(3.0 * t)  # noqa: E731
+
+    def ctrl(t, x, c, a):
+        return -2.0 * x + 0.1 * t, c + t
+
+    kw = dict(period=0.01, n_substeps=3, save_every=5)
+    one = sampled_rollout(plant, ctrl, jnp.array(1.0), jnp.array(0.0), n_periods=60, **kw)
+    a = sampled_rollout(plant, ctrl, jnp.array(1.0), jnp.array(0.0), n_periods=25, **kw)
+    b = sampled_rollout(plant, ctrl, a.ys[-1], a.c_final, n_periods=35, first_period=25, **kw)
+    np.testing.assert_array_equal(jnp.concatenate([a.ys, b.ys[1:]]), one.ys)
+    np.testing.assert_array_equal(jnp.concatenate([a.us[:-1], b.us]), one.us)
+    np.testing.assert_allclose(jnp.concatenate([a.ts, b.ts[1:]]), one.ts, rtol=1e-15)
+    assert float(b.c_final) == float(one.c_final)
+    with pytest.raises(ValueError, match="first_period"):
+        sampled_rollout(plant, ctrl, jnp.array(1.0), 0.0, n_periods=3, first_period=-1, **kw)
+
+
+def test_keep_leaves_values_and_derivatives_unchanged():
+    from jaxbal._fusion import keep
+
+    x = jnp.linspace(-3.0, 3.0, 7)
+    vals = (jnp.sin(x), x * x, jnp.exp(x))
+    kept = jax.jit(lambda x: keep((jnp.sin(x), x * x, jnp.exp(x)), x))(x)
+    for v, w in zip(vals, kept, strict=True):
+        np.testing.assert_array_equal(v, w)           # x / 1 is exact
+    f = lambda x: sum(jnp.sum(v) for v in keep((jnp.sin(x), x * x), x))  # noqa: E731
+    np.testing.assert_allclose(jax.grad(f)(x), jnp.cos(x) + 2 * x, rtol=1e-15)
+    np.testing.assert_allclose(jax.jacfwd(f)(x), jnp.cos(x) + 2 * x, rtol=1e-15)
+    bad = keep((x,), x.at[0].set(jnp.inf))[0]
+    assert bool(jnp.isnan(bad[0])) and bool(jnp.all(bad[1:] == x[1:]))  # a diverged state shows

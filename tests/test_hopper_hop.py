@@ -204,3 +204,18 @@ def test_cli_rejects_unreachable_hop_length(capsys, tmp_path):
     assert main(["optimise-launch", "--hop-length", "0.5", "--search-launch-pole", "5", "25",
                  "--launch-pole", "7", "--out", str(tmp_path)]) == 2
     assert "exclude each other" in capsys.readouterr().err
+
+
+def test_hop_in_two_stages_equals_one_scan():
+    """With a fixed launch duration simulate_hop runs the launch and the rest as two scans with
+    stage controllers; a save interval that does not divide the launch takes the one-scan path
+    with the whole controller. Both give the same hop (to rounding)."""
+    s = default_settings(eta_d=ETA, hop_length=0.5, pole_balance=5.0)
+    two = hop_summary(P, simulate_hop(P, s, h=1e-4, save_every=100, checkpoint=False))
+    one = hop_summary(P, simulate_hop(P, s, h=1e-4, save_every=96, checkpoint=False))
+    for key in ("hop_length_m", "final_foot_x_m", "takeoff_time_s", "landing_time_s",
+                "tep_min", "landing_capture_error_m", "max_abs_torque_nm",
+                "contact_lost_in_launch_s"):
+        np.testing.assert_allclose(two[key], one[key], rtol=0, atol=1e-12, err_msg=key)
+    assert bool(two["rebalanced"]) == bool(one["rebalanced"])
+    np.testing.assert_allclose(two["eta_actual"], one["eta_actual"], atol=1e-12)

@@ -253,7 +253,7 @@ def _reference_table(body: b2d.Params, ref: LaunchReference, pole_track) -> _Ref
 
 
 def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchReference,
-                   feedforward: bool = True):
+                   feedforward: bool = True, stage: str | None = None):
     """The sampled-data controller ``(t, x, c, args) -> (tau, c)`` of the whole hop.
 
     ``feedforward`` adds the reference's torque to the launch law (4.9). The law alone has no
@@ -267,7 +267,17 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
     (:func:`reference_at` and :func:`tracking_gains` row by row); the robot's kinematics are
     evaluated once per tick (:func:`jaxbal.robots.hopper2d.kinematics`) and shared by the
     phase logic and the three laws.
+
+    ``stage`` restricts the controller to a known part of the hop when the launch's duration is
+    fixed (:func:`jaxbal.hopsim.simulate_hop` then runs the two parts as two scans):
+    ``"launch"`` for the ticks before the planned lift-off (``t < duration - period / 2``, the
+    phase is the launch throughout: only the launch law and its bookkeeping are evaluated),
+    ``"after"`` for the ticks from the planned lift-off on (the launch law is never applied
+    there and is not evaluated). ``None``: any tick. On its ticks each stage computes what the
+    whole controller computes.
     """
+    if stage not in (None, "launch", "after"):
+        raise ValueError(f"stage = {stage!r}: use None, 'launch' or 'after'")
     body = params.body
     k = b2d.coefficients(body)
     period = ref.period
@@ -275,6 +285,38 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
     table = _reference_table(body, ref, settings.pole_track)
     n_ref = ref.q.shape[0]
     eta_d = settings.eta_d
+
+    def launch_law(t, kin):
+        # (4.9) on the tabulated reference (index as in reference_at)
+        i = jnp.round(t / period).astype(jnp.int32)
+        j = jnp.clip(ref.k_cut - i, 0, n_ref - 1)
+        row = jax.tree_util.tree_map(lambda a: a[j], table)
+        tau = -row.kv * (kin.dX - row.dX) - row.kx * (kin.X - row.X) + row.kp * (kin.L - row.L)
+        return tau + row.tau if feedforward else tau
+
+    def track_launch(c, eta, launching, start_flight, in_contact):
+        tep_now = tep(eta, eta_d)
+        better = launching & (tep_now < c.tep_min)
+        return c._replace(tep_min=jnp.where(better, tep_now, c.tep_min),
+                          eta_actual=jnp.where(better, eta, c.eta_actual),
+                          contact_lost_launch_s=c.contact_lost_launch_s
+                          + jnp.where(launching & ~start_flight & ~in_contact, period, 0.0))
+
+    def finish(tau, c):
+        tau = jnp.clip(tau, -params.tau_max, params.tau_max)
+        return tau, c._replace(max_abs_tau=jnp.maximum(c.max_abs_tau, jnp.abs(tau)))
+
+    def launch_controller(t, x: hop.HopperState, c: HopPhase, args):
+        # the ticks before the planned lift-off: no phase can switch, no lift-off or
+        # touch-down can be recorded; the previous tick's foot position is kept for the
+        # lift-off interpolation at the switch (the touch-down's observation obs_prev is only
+        # read in flight, after it has been overwritten)
+        y = x.q[1]
+        eta = jnp.concatenate([x.q[2:], x.dq[2:]])
+        kin = hop.kinematics(body, x.q, x.dq)
+        c = track_launch(c, eta, jnp.array(True), jnp.array(False), y < 0)
+        c = c._replace(y_prev=y, x_prev=x.q[0])
+        return finish(launch_law(t, kin), c)
 
     def controller(t, x: hop.HopperState, c: HopPhase, args):
         y = x.q[1]
@@ -297,12 +339,7 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
             launch_q2=jnp.where(start_flight, x.q[3], c.launch_q2),
             vy_switch=jnp.where(start_flight, vG[1], c.vy_switch),
         )
-        tep_now = tep(eta, eta_d)
-        better = launching & (tep_now < c.tep_min)
-        c = c._replace(tep_min=jnp.where(better, tep_now, c.tep_min),
-                       eta_actual=jnp.where(better, eta, c.eta_actual),
-                       contact_lost_launch_s=c.contact_lost_launch_s
-                       + jnp.where(launching & ~start_flight & ~in_contact, period, 0.0))
+        c = track_launch(c, eta, launching, start_flight, in_contact)
         flying = (c.phase == PHASE_FLIGHT) | start_flight
         x_cross, a_cross = _crossing(c.y_prev, y, c.x_prev, x.q[0])
         t_cross = jnp.maximum(t - period + a_cross * period, 0.0)  # no event before t = 0
@@ -322,15 +359,7 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
                        y_prev=y, x_prev=x.q[0], obs_prev=land_now)
         phase = jnp.where(start_flight, PHASE_FLIGHT, jnp.where(land, PHASE_BALANCE, c.phase))
         c = c._replace(phase=phase.astype(jnp.int32))
-        # ---- the three laws
-        # launch (4.9) on the tabulated reference (index as in reference_at)
-        i = jnp.round(t / period).astype(jnp.int32)
-        j = jnp.clip(ref.k_cut - i, 0, n_ref - 1)
-        row = jax.tree_util.tree_map(lambda a: a[j], table)
-        tau_launch = (-row.kv * (kin.dX - row.dX) - row.kx * (kin.X - row.X)
-                      + row.kp * (kin.L - row.L))
-        if feedforward:
-            tau_launch = tau_launch + row.tau
+        # ---- the laws
         # flight (4.13): the foot path (4.11) with the gains at the knee angle of the lift-off
         tf = t - c.t_switch
         x_d, dx_d = sigmoid_path(jnp.where(jnp.isfinite(tf), tf, 0.0), settings.hop_length,
@@ -344,10 +373,9 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
         tau_bal = (bal_gains.kdd * (-k.c * body.g * kin.dX) + bal_gains.kd * (-k.c * body.g * kin.X)
                    + bal_gains.kp * L_rel + bal_gains.ks * (bal_gains.q2d - x.q[3])
                    + k.c5 * body.g * kin.cos12)
-        tau = jnp.where(c.phase == PHASE_LAUNCH, tau_launch,
-                        jnp.where(c.phase == PHASE_FLIGHT, tau_flight, tau_bal))
-        tau = jnp.clip(tau, -params.tau_max, params.tau_max)
-        c = c._replace(max_abs_tau=jnp.maximum(c.max_abs_tau, jnp.abs(tau)))
-        return tau, c
+        tau = jnp.where(c.phase == PHASE_FLIGHT, tau_flight, tau_bal)
+        if stage is None:   # the launch law, for the ticks before the planned lift-off
+            tau = jnp.where(c.phase == PHASE_LAUNCH, launch_law(t, kin), tau)
+        return finish(tau, c)
 
-    return controller
+    return launch_controller if stage == "launch" else controller

@@ -146,9 +146,11 @@ def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=None, 
         first = run(hc.hop_controller(params, settings, ref, feedforward=feedforward,
                                       stage="launch"), x0, hc.initial_phase(),
                     n_periods=k_launch)
+        x_k = jax.tree_util.tree_map(lambda a: a[-1], first.ys)
+        c_k = hc.liftoff_switch(params, settings, ref, k_launch * jnp.asarray(period), x_k,
+                                first.c_final)
         rest = run(hc.hop_controller(params, settings, ref, feedforward=feedforward,
-                                     stage="after"),
-                   jax.tree_util.tree_map(lambda a: a[-1], first.ys), first.c_final,
+                                     stage="after"), x_k, c_k,
                    n_periods=n_periods - k_launch, first_period=k_launch)
         traj = _join(first, rest)
     else:

@@ -35,7 +35,7 @@ from jaxbal.sim import simulate_balancer2d
 __all__ = [
     "tracking_gains", "tracking_gains_cs", "tracking_torque", "sine_reference", "LaunchReference",
     "launch_reference", "reference_at", "HopSettings", "HopPhase", "hop_controller",
-    "tep", "sigmoid_path",
+    "tep", "sigmoid_path", "liftoff_switch",
 ]
 
 PHASE_LAUNCH, PHASE_FLIGHT, PHASE_BALANCE = 0, 1, 2
@@ -252,6 +252,34 @@ def _reference_table(body: b2d.Params, ref: LaunchReference, pole_track) -> _Ref
                            kx=gains.kx, kp=gains.kp)
 
 
+def _liftoff_plan(body: b2d.Params, settings: HopSettings, t, x: hop.HopperState,
+                  kin: hop.Kinematics, vG) -> dict:
+    """What the controller records at the planned lift-off: the flight law's gains at the knee
+    angle there (4.13), the predicted flight time ``T_H = 2 V_y / g`` (at least 50 ms), the
+    time, foot position, knee angle and CoM vertical velocity."""
+    kv_fl, kx_fl, _ = tracking_gains_cs(body, kin.cos2, kin.sin2, settings.pole_flight)
+    return dict(flight_kv=kv_fl, flight_kx=kx_fl, t_switch=t, x_switch=x.q[0],
+                T_H=jnp.maximum(2.0 * vG[1] / body.g, 0.05), launch_q2=x.q[3],
+                vy_switch=vG[1])
+
+
+def liftoff_switch(params: hop.HopperParams, settings: HopSettings, ref: LaunchReference,
+                   t, x: hop.HopperState, c: HopPhase) -> HopPhase:
+    """The controller state's switch at the planned lift-off instant ``t`` (state ``x``): what
+    :func:`hop_controller` records there (:func:`_liftoff_plan`, the launch's last TEP) and the
+    phase set to flight. ``hop_controller(..., stage="after")`` starts from its result."""
+    body = params.body
+    kin = hop.kinematics(body, x.q, x.dq)
+    vG = x.dq[:2] + jnp.stack([kin.dX, kin.dY])
+    c = c._replace(**_liftoff_plan(body, settings, t, x, kin, vG))
+    eta = jnp.concatenate([x.q[2:], x.dq[2:]])
+    tep_now = tep(eta, settings.eta_d)
+    better = tep_now < c.tep_min
+    return c._replace(tep_min=jnp.where(better, tep_now, c.tep_min),
+                      eta_actual=jnp.where(better, eta, c.eta_actual),
+                      phase=jnp.asarray(PHASE_FLIGHT, jnp.int32))
+
+
 def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchReference,
                    feedforward: bool = True, stage: str | None = None):
     """The sampled-data controller ``(t, x, c, args) -> (tau, c)`` of the whole hop.
@@ -272,8 +300,9 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
     fixed (:func:`jaxbal.hopsim.simulate_hop` then runs the two parts as two scans):
     ``"launch"`` for the ticks before the planned lift-off (``t < duration - period / 2``, the
     phase is the launch throughout: only the launch law and its bookkeeping are evaluated),
-    ``"after"`` for the ticks from the planned lift-off on (the launch law is never applied
-    there and is not evaluated). ``None``: any tick. On its ticks each stage computes what the
+    ``"after"`` for the ticks from the planned lift-off on, starting from the controller state
+    that :func:`liftoff_switch` makes at that instant (the launch law and the launch's
+    bookkeeping are not evaluated). ``None``: any tick. On its ticks each stage computes what the
     whole controller computes.
     """
     if stage not in (None, "launch", "after"):
@@ -321,26 +350,21 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
     def controller(t, x: hop.HopperState, c: HopPhase, args):
         y = x.q[1]
         in_contact = y < 0
-        eta = jnp.concatenate([x.q[2:], x.dq[2:]])
         kin = hop.kinematics(body, x.q, x.dq)
         vG = x.dq[:2] + jnp.stack([kin.dX, kin.dY])
         # ---- phase transitions
-        launching = c.phase == PHASE_LAUNCH
-        start_flight = launching & (t >= ref.duration - 0.5 * period)
-        T_H = jnp.maximum(2.0 * vG[1] / body.g, 0.05)
-        # the flight law's gains at the knee angle of the planned lift-off (4.13)
-        kv_fl, kx_fl, _ = tracking_gains_cs(body, kin.cos2, kin.sin2, settings.pole_flight)
-        c = c._replace(
-            flight_kv=jnp.where(start_flight, kv_fl, c.flight_kv),
-            flight_kx=jnp.where(start_flight, kx_fl, c.flight_kx),
-            t_switch=jnp.where(start_flight, t, c.t_switch),
-            x_switch=jnp.where(start_flight, x.q[0], c.x_switch),
-            T_H=jnp.where(start_flight, T_H, c.T_H),
-            launch_q2=jnp.where(start_flight, x.q[3], c.launch_q2),
-            vy_switch=jnp.where(start_flight, vG[1], c.vy_switch),
-        )
-        c = track_launch(c, eta, launching, start_flight, in_contact)
-        flying = (c.phase == PHASE_FLIGHT) | start_flight
+        if stage is None:
+            launching = c.phase == PHASE_LAUNCH
+            start_flight = launching & (t >= ref.duration - 0.5 * period)
+            plan = _liftoff_plan(body, settings, t, x, kin, vG)
+            c = c._replace(**{f: jnp.where(start_flight, v, getattr(c, f))
+                              for f, v in plan.items()})
+            c = track_launch(c, jnp.concatenate([x.q[2:], x.dq[2:]]), launching, start_flight,
+                             in_contact)
+            flying = (c.phase == PHASE_FLIGHT) | start_flight
+        else:   # "after": the switch at the planned lift-off has been made (liftoff_switch)
+            start_flight = jnp.array(False)
+            flying = c.phase == PHASE_FLIGHT
         x_cross, a_cross = _crossing(c.y_prev, y, c.x_prev, x.q[0])
         t_cross = jnp.maximum(t - period + a_cross * period, 0.0)  # no event before t = 0
         lift = flying & ~c.airborne & ~in_contact

@@ -84,7 +84,36 @@ def _timed(fn, args, repeats):
         if i == 0 and times[0] > 20.0:
             break
     return {"compile_s": compile_s, "run_s": statistics.median(times), "runs": len(times),
-            "temp_bytes": temp}, out
+            "temp_bytes": temp, "_compiled": compiled}, out
+
+
+#: ratios measured by alternating the two workloads (the machine's speed drifts by up to 2.5x
+#: over minutes, so two workloads timed minutes apart do not give a ratio)
+PAIRS = {"hop_batch_over_b2d_batch_paired": ("hop_b64", "b2d_b1000"),
+         "jacfwd_over_forward_paired": ("hop_jacfwd", "hop_b1"),
+         "grad_over_forward_paired": ("hop_grad", "hop_b1")}
+
+
+def _paired(compiled: dict, args: dict, rounds: int) -> dict:
+    import jax
+
+    out = {}
+    for key, (a, b) in PAIRS.items():
+        if a not in compiled or b not in compiled:
+            continue
+        ratios = []
+        for _ in range(rounds):
+            t = []
+            for name in (a, b):
+                t0 = time.perf_counter()
+                jax.block_until_ready(compiled[name](*args[name]))
+                t.append(time.perf_counter() - t0)
+            ratios.append(t[0] / t[1])
+        out[key] = {"median": statistics.median(ratios), "min": min(ratios),
+                    "max": max(ratios), "rounds": rounds, "of": [a, b]}
+        print(f"  {key}: median {out[key]['median']:.2f} (range {min(ratios):.2f}-"
+              f"{max(ratios):.2f}, {rounds} alternating rounds)", file=sys.stderr, flush=True)
+    return out
 
 
 def _near(n, seed=0):
@@ -267,12 +296,16 @@ def worker(tree: str, quick: bool, repeats: int, only: list[str] | None) -> dict
     groups = [("hop", _hop_workloads), ("plant", _plant_workloads), ("b3d", _b3d_workloads),
               ("wheel", _wheel_workloads), ("b2d", _b2d_workloads),
               ("sharded", _sharded_workloads)]
+    compiled, inputs = {}, {}
     for gname, gen in groups:
         if only and gname not in only:
             continue
         for name, fn, args, B in gen(quick):
             try:
                 r, out = _timed(fn, args, repeats)
+                c = r.pop("_compiled")
+                if any(name in pair for pair in PAIRS.values()):
+                    compiled[name], inputs[name] = c, args
             except Exception as e:  # noqa: BLE001 - a workload the tree cannot run is recorded
                 res["workloads"][name] = {"error": f"{type(e).__name__}: {e}"[:300]}
                 print(f"  {name}: {type(e).__name__}", file=sys.stderr, flush=True)
@@ -290,6 +323,7 @@ def worker(tree: str, quick: bool, repeats: int, only: list[str] | None) -> dict
             res["workloads"][name] = r
             print(f"  {name}: compile {r['compile_s']:.2f} s, run {r['run_s']:.3f} s "
                   f"({r['per_step_ns']:.0f} ns per trajectory-step)", file=sys.stderr, flush=True)
+    res["paired"] = _paired(compiled, inputs, rounds=max(3, repeats + 2))
     res["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return res
 
@@ -429,7 +463,7 @@ def summarise(cur: dict, base: dict | None, peer: dict | None) -> dict:
         return d.get(name, {}).get("run_s", float("nan"))
 
     hop64 = [k for k in w if k.startswith("hop_b") and k != "hop_b1"][:1]
-    s = {}
+    s = {key: v for key, v in cur.get("paired", {}).items()}
     if hop64 and "b2d_b1000" in w:
         s["hop_batch_over_b2d_batch"] = run(hop64[0]) / run("b2d_b1000")
         s["hop_batch_name"] = hop64[0]

@@ -199,16 +199,7 @@ def continue_hop(params: hop.HopperParams, run: HopRun, t_more: float, *, h=None
     more = sampled_rollout(lambda t, x, u, a: hop.dynamics(params, x, u), ctrl, x0, tr.c_final,
                            period=period, n_substeps=n_sub, n_periods=n_periods, t0=tr.ts[-1],
                            save_every=save_every, checkpoint=False, bound=1e4)
-
-    def cat(a, b):
-        return jnp.concatenate([a, b[1:]], axis=0)
-
-    traj = Trajectory(ts=cat(tr.ts, more.ts), ys=jax.tree_util.tree_map(cat, tr.ys, more.ys),
-                      us=jax.tree_util.tree_map(cat, tr.us, more.us),
-                      diverged=tr.diverged | more.diverged,
-                      t_diverged=jnp.minimum(tr.t_diverged, more.t_diverged), cs=None,
-                      c_final=more.c_final)
-    return HopRun(traj=traj, ref=run.ref, settings=run.settings)
+    return HopRun(traj=_join(tr._replace(cs=None), more), ref=run.ref, settings=run.settings)
 
 
 def landing_capture_error(params: hop.HopperParams, land_state):

@@ -263,6 +263,20 @@ def _liftoff_plan(body: b2d.Params, settings: HopSettings, t, x: hop.HopperState
                 vy_switch=vG[1])
 
 
+def _track_launch(c: HopPhase, x: hop.HopperState, eta_d, period, launching,
+                  start_flight) -> HopPhase:
+    """The launch's bookkeeping at a tick: the closest approach to ``eta_d`` (TEP, §4.2.2) and
+    the time without ground contact before the planned lift-off."""
+    eta = jnp.concatenate([x.q[2:], x.dq[2:]])
+    tep_now = tep(eta, eta_d)
+    better = launching & (tep_now < c.tep_min)
+    lost = launching & ~start_flight & ~(x.q[1] < 0)
+    return c._replace(tep_min=jnp.where(better, tep_now, c.tep_min),
+                      eta_actual=jnp.where(better, eta, c.eta_actual),
+                      contact_lost_launch_s=c.contact_lost_launch_s
+                      + jnp.where(lost, period, 0.0))
+
+
 def liftoff_switch(params: hop.HopperParams, settings: HopSettings, ref: LaunchReference,
                    t, x: hop.HopperState, c: HopPhase) -> HopPhase:
     """The controller state's switch at the planned lift-off instant ``t`` (state ``x``): what
@@ -272,12 +286,8 @@ def liftoff_switch(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
     kin = hop.kinematics(body, x.q, x.dq)
     vG = x.dq[:2] + jnp.stack([kin.dX, kin.dY])
     c = c._replace(**_liftoff_plan(body, settings, t, x, kin, vG))
-    eta = jnp.concatenate([x.q[2:], x.dq[2:]])
-    tep_now = tep(eta, settings.eta_d)
-    better = tep_now < c.tep_min
-    return c._replace(tep_min=jnp.where(better, tep_now, c.tep_min),
-                      eta_actual=jnp.where(better, eta, c.eta_actual),
-                      phase=jnp.asarray(PHASE_FLIGHT, jnp.int32))
+    c = _track_launch(c, x, settings.eta_d, ref.period, jnp.array(True), jnp.array(True))
+    return c._replace(phase=jnp.asarray(PHASE_FLIGHT, jnp.int32))
 
 
 def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchReference,
@@ -323,14 +333,6 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
         tau = -row.kv * (kin.dX - row.dX) - row.kx * (kin.X - row.X) + row.kp * (kin.L - row.L)
         return tau + row.tau if feedforward else tau
 
-    def track_launch(c, eta, launching, start_flight, in_contact):
-        tep_now = tep(eta, eta_d)
-        better = launching & (tep_now < c.tep_min)
-        return c._replace(tep_min=jnp.where(better, tep_now, c.tep_min),
-                          eta_actual=jnp.where(better, eta, c.eta_actual),
-                          contact_lost_launch_s=c.contact_lost_launch_s
-                          + jnp.where(launching & ~start_flight & ~in_contact, period, 0.0))
-
     def finish(tau, c):
         tau = jnp.clip(tau, -params.tau_max, params.tau_max)
         return tau, c._replace(max_abs_tau=jnp.maximum(c.max_abs_tau, jnp.abs(tau)))
@@ -340,11 +342,9 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
         # touch-down can be recorded; the previous tick's foot position is kept for the
         # lift-off interpolation at the switch (the touch-down's observation obs_prev is only
         # read in flight, after it has been overwritten)
-        y = x.q[1]
-        eta = jnp.concatenate([x.q[2:], x.dq[2:]])
         kin = hop.kinematics(body, x.q, x.dq)
-        c = track_launch(c, eta, jnp.array(True), jnp.array(False), y < 0)
-        c = c._replace(y_prev=y, x_prev=x.q[0])
+        c = _track_launch(c, x, eta_d, period, jnp.array(True), jnp.array(False))
+        c = c._replace(y_prev=x.q[1], x_prev=x.q[0])
         return finish(launch_law(t, kin), c)
 
     def controller(t, x: hop.HopperState, c: HopPhase, args):
@@ -359,8 +359,7 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
             plan = _liftoff_plan(body, settings, t, x, kin, vG)
             c = c._replace(**{f: jnp.where(start_flight, v, getattr(c, f))
                               for f, v in plan.items()})
-            c = track_launch(c, jnp.concatenate([x.q[2:], x.dq[2:]]), launching, start_flight,
-                             in_contact)
+            c = _track_launch(c, x, eta_d, period, launching, start_flight)
             flying = (c.phase == PHASE_FLIGHT) | start_flight
         else:   # "after": the switch at the planned lift-off has been made (liftoff_switch)
             start_flight = jnp.array(False)

@@ -51,7 +51,6 @@ import jax
 import jax.numpy as jnp
 
 from jaxbal._fusion import keep
-
 from jaxbal.config import (
     Field,
     read_gravity_and_table,

@@ -12,7 +12,6 @@ The entry points (the ``jaxbal`` command line, the experiment scripts) warn once
 off (:func:`warn_if_float32`); :func:`float64_enabled` says which precision is in force.
 """
 
-import logging as _logging
 import os as _os
 import sys as _sys
 
@@ -69,6 +68,8 @@ def warn_if_float32() -> None:
     _warned[0] = True
     var = next((v for v in ("JAXBAL_X64", "JAX_ENABLE_X64")
                 if _os.environ.get(v, "").strip().lower() in _FALSE), "jax_enable_x64")
-    _logging.getLogger("jaxbal").warning(
+    import logging
+
+    logging.getLogger("jaxbal").warning(
         f"warning: jaxbal runs in float32 ({var} is off); results differ from the float64 "
         "reference values, and stiff contact may diverge")

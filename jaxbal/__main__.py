@@ -1,3 +1,3 @@
-from jaxbal.cli import run
+from jaxbal._entry import main
 
-run()
+main()

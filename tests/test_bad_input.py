@@ -436,10 +436,25 @@ def test_sweep_killed_by_sigint_while_writing_leaves_one_complete_set(tmp_path):
     assert not list(tmp_path.rglob(".*partial*"))
 
 
-@pytest.mark.parametrize("delay_s", [0.2, 1.0])
-def test_ctrl_c_during_start_up_is_one_line(tmp_path, delay_s):
-    """A SIGINT while the command line is still starting (importing its verbs and JAX) or
-    already running ends with exit 130 and one line, no traceback, and no output folder."""
+def _time_to_start_handler() -> float:
+    """Median wall time (s) of an interpreter that imports ``jaxbal._entry`` and exits: from
+    then on a ``python -m jaxbal`` process has its start-up SIGINT handler in place. (A SIGINT
+    before it, while the interpreter itself starts, is Python's to handle.)"""
+    ts = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "import jaxbal._entry"], cwd=ROOT, check=True)
+        ts.append(time.perf_counter() - t0)
+    return sorted(ts)[1]
+
+
+@pytest.mark.parametrize("when", ["importing", "running"])
+def test_ctrl_c_during_start_up_is_one_line(tmp_path, when):
+    """A SIGINT while the command line is still starting (importing its verbs and JAX: sent
+    at twice the time an interpreter takes to reach the start-up handler, which is measured
+    first because this machine's speed drifts) or already running (1 s) ends with exit 130 and
+    one line, no traceback, and no output folder."""
+    delay_s = 2.0 * _time_to_start_handler() if when == "importing" else 1.0
     cfg = tmp_path / "s.toml"
     out = tmp_path / "o"
     cfg.write_text(_sweep_toml(out, grid="{start = 0.0, stop = 0.3, num = 2000}", chunk="2000"))

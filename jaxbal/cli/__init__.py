@@ -133,9 +133,11 @@ def main(argv: list[str] | None = None, *, hard_interrupt: bool = False) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # a usage error (one line, _Parser.error) or --help
         return exc.code if isinstance(exc.code, int) else 2
+    from jaxbal._entry import interrupted_at_start
+
     own_handler = (hard_interrupt and threading.current_thread() is threading.main_thread()
                    and signal.getsignal(signal.SIGINT) in (signal.default_int_handler,
-                                                           _interrupted_at_start))
+                                                           interrupted_at_start))
     if own_handler:
         signal.signal(signal.SIGINT, _interrupted(args.verb))
     from jaxbal import logs, warn_if_float32
@@ -170,19 +172,13 @@ def main(argv: list[str] | None = None, *, hard_interrupt: bool = False) -> int:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _interrupted_at_start(signum, frame):
-    """SIGINT while the verbs (and JAX) are still being imported: nothing has been written."""
-    os.write(2, b"jaxbal: interrupted\n")
-    os._exit(130)
-
-
 def run() -> None:
     """Program entry: :func:`main`, then exit with its code. A Ctrl-C during start-up (JAX's
     import takes a second or two) ends with one line; one after the run has finished (while the
     interpreter shuts down) is ignored, its outputs being complete."""
-    if (threading.current_thread() is threading.main_thread()
-            and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
-        signal.signal(signal.SIGINT, _interrupted_at_start)
+    from jaxbal._entry import install_start_handler
+
+    install_start_handler()
     sys.exit(main(hard_interrupt=True))
 
 

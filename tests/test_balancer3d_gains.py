@@ -205,8 +205,8 @@ def test_front_keeps_exactly_the_non_dominated_sets():
 
 
 def test_paired_outcomes_counts_discordant_draws_and_mcnemar_p():
-    """McNemar's test on the draws only one set recovers; p from the chi-square(1) tail."""
-    from scipy.stats import chi2
+    """McNemar's test on the draws only one set recovers: the exact binomial p-value."""
+    from scipy.stats import binomtest
 
     rng = np.random.default_rng(3)
     a, r = rng.random(1000) < 0.72, rng.random(1000) < 0.70
@@ -214,12 +214,26 @@ def test_paired_outcomes_counts_discordant_draws_and_mcnemar_p():
     out = og.paired_outcomes(a, sa, r, sr)
     b, c = int((a & ~r).sum()), int((~a & r).sum())
     assert (out["only_this"], out["only_ref"]) == (b, c)
-    assert out["mcnemar_chi2"] == pytest.approx((b - c) ** 2 / (b + c))
-    assert out["mcnemar_p"] == pytest.approx(chi2.sf((b - c) ** 2 / (b + c), 1), rel=1e-9)
+    assert out["mcnemar_p"] == pytest.approx(binomtest(b, b + c, 0.5).pvalue, rel=1e-12)
     assert out["settle_diff_median_s"] == pytest.approx(np.median(sa[a & r] - 1.1))
     # identical sets: nothing discordant, p = 1
     same = og.paired_outcomes(a, sa, a, sa)
     assert same["only_this"] == same["only_ref"] == 0 and same["mcnemar_p"] == 1.0
+    with pytest.raises(ValueError, match="same draws"):
+        og.paired_outcomes(a, sa, r[:10], sr[:10])
+
+
+@pytest.mark.parametrize("b, c", [(40, 26), (0, 5), (7, 7), (1, 0), (12, 30), (600, 540)])
+def test_exact_mcnemar_matches_scipy_binomial_test(b, c):
+    """The exact McNemar p is scipy's two-sided binomial test of b successes in b + c at 1/2
+    (40/26: 0.109, where the uncorrected chi-square approximation gives 0.085)."""
+    from scipy.stats import binomtest
+
+    assert og.mcnemar_exact_p(b, c) == pytest.approx(binomtest(b, b + c, 0.5).pvalue, rel=1e-10)
+    if (b, c) == (40, 26):
+        assert og.mcnemar_exact_p(b, c) == pytest.approx(0.109, abs=5e-4)
+    with pytest.raises(ValueError, match="b = -1"):
+        og.mcnemar_exact_p(-1, 3)
 
 
 @pytest.mark.slow

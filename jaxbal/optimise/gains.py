@@ -435,25 +435,42 @@ def search_swivel(p: b3.Params, start, batch: Scenario, *, steps: int = 25,
     return best, history
 
 
+def mcnemar_exact_p(b: int, c: int) -> float:
+    """Two-sided exact McNemar p-value for ``b`` and ``c`` discordant pairs: the binomial
+    probability, under ``Binomial(b + c, 1/2)``, of a split at least as uneven as the one seen,
+    ``min(1, 2 P(X <= min(b, c)))`` (McNemar 1947; the exact form suits the small counts of
+    these comparisons, where the chi-square approximation understates p). 1 when ``b + c = 0``.
+    """
+    for name, v in (("b", b), ("c", c)):
+        if not isinstance(v, (int, np.integer)) or v < 0:
+            raise ValueError(f"{name} = {v!r}: a discordant count must be a non-negative integer")
+    n, k = int(b) + int(c), min(int(b), int(c))
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(k + 1))
+    return float(min(1.0, 2.0 * tail / 2.0 ** n)) if n < 1000 else float(min(
+        1.0, 2.0 * math.exp(math.log(tail) - n * math.log(2.0))))
+
+
 def paired_outcomes(success, settle, success_ref, settle_ref) -> dict:
     """Compare two gain sets on the same draws (outputs of :func:`robustness`).
 
     Returns the number of draws only this set recovers (``only_this``) and only the reference
-    does (``only_ref``), McNemar's statistic ``(b - c)^2 / (b + c)`` for those discordant counts
-    with its chi-square (1 degree of freedom) p-value, the two-sided probability that the
-    difference in success rate is sampling noise of the draws (McNemar 1947), and the median
-    and mean settling-time difference on the draws both recover (a paired comparison: the
-    medians of each set's own successes are over different draws, so a set that recovers
-    harder starts is charged for their slower settling).
+    does (``only_ref``), the exact (binomial) McNemar p-value for those discordant counts
+    (:func:`mcnemar_exact_p`: the two-sided probability that the difference in success rate is
+    sampling noise of the draws), and the median and mean settling-time difference on the draws
+    both recover (a paired comparison: the medians of each set's own successes are over
+    different draws, so a set that recovers harder starts is charged for their slower settling).
     """
     success, success_ref = np.asarray(success, bool), np.asarray(success_ref, bool)
+    if success.shape != success_ref.shape:
+        raise ValueError(f"success {success.shape} and success_ref {success_ref.shape}: "
+                         "the two sets must be evaluated on the same draws")
     b = int((success & ~success_ref).sum())
     c = int((~success & success_ref).sum())
-    chi2 = (b - c) ** 2 / (b + c) if b + c else 0.0
     both = success & success_ref
     d = np.asarray(settle)[both] - np.asarray(settle_ref)[both]
-    return {"only_this": b, "only_ref": c, "mcnemar_chi2": float(chi2),
-            "mcnemar_p": float(math.erfc(math.sqrt(chi2 / 2.0))),
+    return {"only_this": b, "only_ref": c, "mcnemar_p": mcnemar_exact_p(b, c),
             "settle_diff_median_s": float(np.median(d)) if both.any() else float("nan"),
             "settle_diff_mean_s": float(np.mean(d)) if both.any() else float("nan")}
 

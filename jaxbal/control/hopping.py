@@ -351,11 +351,11 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
         y = x.q[1]
         in_contact = y < 0
         kin = hop.kinematics(body, x.q, x.dq)
-        vG = x.dq[:2] + jnp.stack([kin.dX, kin.dY])
         # ---- phase transitions
         if stage is None:
             launching = c.phase == PHASE_LAUNCH
             start_flight = launching & (t >= ref.duration - 0.5 * period)
+            vG = x.dq[:2] + jnp.stack([kin.dX, kin.dY])
             plan = _liftoff_plan(body, settings, t, x, kin, vG)
             c = c._replace(**{f: jnp.where(start_flight, v, getattr(c, f))
                               for f, v in plan.items()})
@@ -387,7 +387,9 @@ def hop_controller(params: hop.HopperParams, settings: HopSettings, ref: LaunchR
         tf = t - c.t_switch
         x_d, dx_d = sigmoid_path(jnp.where(jnp.isfinite(tf), tf, 0.0), settings.hop_length,
                                  jnp.where(jnp.isfinite(c.T_H), c.T_H, 1.0))
-        XG, dXG = x.q[0] + kin.X, vG[0]
+        # the CoM's horizontal position and velocity (the velocity written out: stacking it with
+        # the vertical one and slicing made the after-launch loop ~15 % slower at B = 64)
+        XG, dXG = x.q[0] + kin.X, x.dq[0] + kin.dX
         tau_flight = (-c.flight_kv * (kin.dX - (dXG - dx_d))
                       - c.flight_kx * (kin.X - (XG - (c.x_switch + x_d))))
         # balance (3.11) at the upright set-point: dL = -c g X, ddL = -c g dX (3.5)-(3.6),

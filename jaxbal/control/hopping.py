@@ -268,7 +268,11 @@ def _track_launch(c: HopPhase, x: hop.HopperState, eta_d, period, launching,
     """The launch's bookkeeping at a tick: the closest approach to ``eta_d`` (TEP, §4.2.2) and
     the time without ground contact before the planned lift-off."""
     eta = jnp.concatenate([x.q[2:], x.dq[2:]])
-    tep_now = tep(eta, eta_d)
+    # tep(eta, eta_d) with the four terms written out (no reduction kernel per tick)
+    den = jnp.where(jnp.abs(eta_d) > 1e-12, jnp.abs(eta_d), 1.0)
+    parts = (x.q[2], x.q[3], x.dq[2], x.dq[3])
+    tep_now = (((jnp.abs(parts[0] - eta_d[0]) / den[0] + jnp.abs(parts[1] - eta_d[1]) / den[1])
+                + jnp.abs(parts[2] - eta_d[2]) / den[2]) + jnp.abs(parts[3] - eta_d[3]) / den[3])
     better = launching & (tep_now < c.tep_min)
     lost = launching & ~start_flight & ~(x.q[1] < 0)
     return c._replace(tep_min=jnp.where(better, tep_now, c.tep_min),

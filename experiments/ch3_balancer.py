@@ -7,6 +7,7 @@ several pole locations p. Run: ``python -m experiments.ch3_balancer --out DIR [-
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -19,6 +20,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxbal  # noqa: E402,F401  (float64)
+
+if not __package__:  # run by path (python experiments/X.py): the repository root on the path
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from experiments._common import figure_args  # noqa: E402
 from jaxbal import commands  # noqa: E402
 from jaxbal.io import write_result  # noqa: E402

@@ -15,6 +15,7 @@ its controller (3.12) exactly (tests/test_curved_foot_model.py, tests/test_analy
 from __future__ import annotations
 
 import functools
+import os
 import sys
 import time
 
@@ -27,6 +28,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxbal  # noqa: E402,F401  (float64)
+
+if not __package__:  # run by path (python experiments/X.py): the repository root on the path
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from experiments._common import figure_args  # noqa: E402
 from jaxbal.config import Field, read_toml, validate_table  # noqa: E402
 from jaxbal.control import curved_foot as cfc  # noqa: E402

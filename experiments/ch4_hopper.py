@@ -11,6 +11,7 @@ Run: ``python -m experiments.ch4_hopper --out DIR [--only IDS]``.
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -24,6 +25,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxbal  # noqa: E402,F401
+
+if not __package__:  # run by path (python experiments/X.py): the repository root on the path
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from experiments._common import figure_args  # noqa: E402
 from jaxbal.control import hopping as hc  # noqa: E402
 from jaxbal.integrate import sampled_rollout  # noqa: E402

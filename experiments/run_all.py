@@ -30,6 +30,8 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+if not __package__:  # run by path (python experiments/X.py): the repository root on the path
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import experiments
 from experiments.thesis_values import NEAR_FACTOR, NOT_REPRODUCED, REGISTRY, ThesisValue
 from jaxbal.io import _fmt, fig_sort_key

@@ -169,3 +169,18 @@ def test_report_only_rejects_a_missing_folder(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         ra.main(["--report-only", "--out", str(tmp_path / "nope")])
     assert exc.value.code == 2 and "--out" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["ch2_contact", "ch3_balancer", "ch3_curved_foot",
+                                  "ch3_hardware", "ch4_hopper", "ch5_balancer3d", "run_all"])
+def test_experiment_scripts_run_by_path(tmp_path, name):
+    """``python experiments/X.py`` from any folder imports the script (its ``experiments``
+    imports included) and parses its arguments, as ``python -m experiments.X`` does."""
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "experiments" / f"{name}.py"
+    r = subprocess.run([sys.executable, str(script), "--help"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("usage:") and "--out" in r.stdout, r.stdout

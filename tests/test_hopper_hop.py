@@ -40,6 +40,17 @@ def test_hop_lands_near_target_and_rebalances(good):
     assert abs(float(good["total_slip_m"])) < 0.05
 
 
+def test_recorded_launch_state_is_the_one_with_the_recorded_tep(good):
+    """The launch's closest approach: ``tep_min`` is the TEP (section 4.2.2) of the recorded
+    ``eta_actual`` against ``eta_d`` (the controller writes the TEP's four terms out); this
+    launch tracks its target to a TEP of 0.16 (below 0.2)."""
+    from jaxbal.control.hopping import tep
+
+    assert float(good["tep_min"]) == pytest.approx(float(tep(good["eta_actual"], ETA)),
+                                                   rel=1e-14)
+    assert 0.0 <= float(good["tep_min"]) < 0.2
+
+
 def test_thesis_launch_state_hops_half_a_metre_and_rebalances():
     """The thesis's hop (§4.2, eta^d = (2.04, -1.45, -4.4, 7.5), L_H = 0.5 m) lands near 0.5 m and
     rebalances with the default launch tracking (pole 20); with the softer pole 7 the launch ends

@@ -14,6 +14,7 @@ import signal
 import sys
 import threading
 
+from jaxbal._entry import install_start_handler, interrupted_at_start
 from jaxbal.config import ConfigError
 
 #: Verbs that run long enough to show progress bars and messages; each takes ``--quiet``.
@@ -133,8 +134,6 @@ def main(argv: list[str] | None = None, *, hard_interrupt: bool = False) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # a usage error (one line, _Parser.error) or --help
         return exc.code if isinstance(exc.code, int) else 2
-    from jaxbal._entry import interrupted_at_start
-
     own_handler = (hard_interrupt and threading.current_thread() is threading.main_thread()
                    and signal.getsignal(signal.SIGINT) in (signal.default_int_handler,
                                                            interrupted_at_start))
@@ -176,8 +175,6 @@ def run() -> None:
     """Program entry: :func:`main`, then exit with its code. A Ctrl-C during start-up (JAX's
     import takes a second or two) ends with one line; one after the run has finished (while the
     interpreter shuts down) is ignored, its outputs being complete."""
-    from jaxbal._entry import install_start_handler
-
     install_start_handler()
     sys.exit(main(hard_interrupt=True))
 

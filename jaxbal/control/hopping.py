@@ -162,8 +162,12 @@ def tep(eta, eta_d):
 
     A component of ``eta_d`` that is zero (where the TEP is undefined) is compared absolutely.
     """
-    den = jnp.where(jnp.abs(eta_d) > 1e-12, jnp.abs(eta_d), 1.0)
-    return jnp.sum(jnp.abs(eta - eta_d) / den, -1)
+    return jnp.sum(jnp.abs(eta - eta_d) / _tep_scale(eta_d), -1)
+
+
+def _tep_scale(eta_d):
+    """The TEP's divisors: ``|eta_d|``, or 1 for a zero component (compared absolutely)."""
+    return jnp.where(jnp.abs(eta_d) > 1e-12, jnp.abs(eta_d), 1.0)
 
 
 class HopSettings(NamedTuple):
@@ -269,7 +273,7 @@ def _track_launch(c: HopPhase, x: hop.HopperState, eta_d, period, launching,
     the time without ground contact before the planned lift-off."""
     eta = jnp.concatenate([x.q[2:], x.dq[2:]])
     # tep(eta, eta_d) with the four terms written out (no reduction kernel per tick)
-    den = jnp.where(jnp.abs(eta_d) > 1e-12, jnp.abs(eta_d), 1.0)
+    den = _tep_scale(eta_d)
     parts = (x.q[2], x.q[3], x.dq[2], x.dq[3])
     tep_now = (((jnp.abs(parts[0] - eta_d[0]) / den[0] + jnp.abs(parts[1] - eta_d[1]) / den[1])
                 + jnp.abs(parts[2] - eta_d[2]) / den[2]) + jnp.abs(parts[3] - eta_d[3]) / den[3])

@@ -448,8 +448,7 @@ def mcnemar_exact_p(b: int, c: int) -> float:
     if n == 0:
         return 1.0
     tail = sum(math.comb(n, i) for i in range(k + 1))
-    return float(min(1.0, 2.0 * tail / 2.0 ** n)) if n < 1000 else float(min(
-        1.0, 2.0 * math.exp(math.log(tail) - n * math.log(2.0))))
+    return min(1.0, 2 * tail / 2 ** n)   # integer division, correctly rounded for any n
 
 
 def paired_outcomes(success, settle, success_ref, settle_ref) -> dict:

@@ -292,7 +292,7 @@ def worker(tree: str, quick: bool, repeats: int, only: list[str] | None) -> dict
 
     assert Path(jaxbal.__file__).resolve().is_relative_to(Path(tree).resolve()), jaxbal.__file__
     res = {"tree": tree, "jax": jax.__version__, "x64": bool(jax.config.jax_enable_x64),
-           "workloads": {}}
+           "xla_flags": os.environ.get("XLA_FLAGS", ""), "workloads": {}}
     groups = [("hop", _hop_workloads), ("plant", _plant_workloads), ("b3d", _b3d_workloads),
               ("wheel", _wheel_workloads), ("b2d", _b2d_workloads),
               ("sharded", _sharded_workloads)]

@@ -10,6 +10,18 @@ before the import:
 
 The entry points (the ``jaxbal`` command line, the experiment scripts) warn once when float64 is
 off (:func:`warn_if_float32`); :func:`float64_enabled` says which precision is in force.
+
+Compiled loops. XLA's CPU backend runs a loop body as a sequence of kernels, each dispatched on
+its own (tens of nanoseconds each), unless one iteration of the loop touches fewer bytes than a
+threshold (1 KiB by default), in which case the whole loop is compiled as one function. A single
+trajectory's RK4 loop touches a few kilobytes per step, so it paid the dispatch cost of every
+kernel at every step. Importing jaxbal raises that threshold to :data:`SMALL_LOOP_BYTES` (the
+backend option ``xla_cpu_small_while_loop_byte_threshold``, added to ``XLA_FLAGS``), so that
+single trajectories and small batches run as one function per loop; large batches (where one
+iteration touches megabytes) keep the kernel-by-kernel form. Results change by rounding only.
+The option takes effect only when it is set before JAX starts its CPU backend (the first
+computation), so import jaxbal first. ``JAXBAL_SMALL_LOOP_BYTES=N`` sets another threshold
+(``1024`` restores XLA's default); a threshold already named in ``XLA_FLAGS`` is left alone.
 """
 
 import os as _os
@@ -17,7 +29,13 @@ import sys as _sys
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__", "float64_enabled", "warn_if_float32"]
+__all__ = ["SMALL_LOOP_BYTES", "__version__", "float64_enabled", "small_loop_bytes",
+           "warn_if_float32"]
+
+#: bytes one loop iteration may touch for XLA's CPU backend to compile the loop as one function
+#: (XLA's default: 1024); see the module docstring
+SMALL_LOOP_BYTES = 1_000_000
+_SMALL_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
 
 _FALSE = {"0", "false", "f", "no", "n", "off"}
 _TRUE = {"1", "true", "t", "yes", "y", "on"}
@@ -49,7 +67,44 @@ def _apply_precision() -> None:
         _os.environ["JAX_ENABLE_X64"] = "1" if x64 else "0"
 
 
+def small_loop_bytes() -> int:
+    """The loop-size threshold jaxbal asks XLA's CPU backend for: ``JAXBAL_SMALL_LOOP_BYTES``
+    when set (a positive integer), else :data:`SMALL_LOOP_BYTES`."""
+    val = _os.environ.get("JAXBAL_SMALL_LOOP_BYTES", "").strip()
+    if not val:
+        return SMALL_LOOP_BYTES
+    try:
+        n = int(val)
+    except ValueError:
+        n = 0
+    if n <= 0:
+        raise ValueError(f"JAXBAL_SMALL_LOOP_BYTES={val!r}: expected a positive integer "
+                         "(bytes; 1024 is XLA's default)")
+    return n
+
+
+def _with_backend_option(flags: str, key: str, value: int) -> str:
+    """``XLA_FLAGS`` with ``key=value`` added to its ``--xla_backend_extra_options`` (a
+    comma-separated list, created when absent; the flag's other options are kept)."""
+    parts = flags.split()
+    for i, part in enumerate(parts):
+        if part.startswith("--xla_backend_extra_options="):
+            opts = part.split("=", 1)[1]
+            parts[i] = f"{part},{key}={value}" if opts else f"{part}{key}={value}"
+            return " ".join(parts)
+    return " ".join(parts + [f"--xla_backend_extra_options={key}={value}"])
+
+
+def _apply_loop_threshold() -> None:
+    """Add jaxbal's small-loop threshold to ``XLA_FLAGS`` unless the flags name one already."""
+    flags = _os.environ.get("XLA_FLAGS", "")
+    n = small_loop_bytes()
+    if _SMALL_LOOP_OPTION not in flags:
+        _os.environ["XLA_FLAGS"] = _with_backend_option(flags, _SMALL_LOOP_OPTION, n)
+
+
 _apply_precision()
+_apply_loop_threshold()
 _warned = [False]
 
 

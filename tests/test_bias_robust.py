@@ -197,7 +197,12 @@ def test_designed_share_holds_on_plants_the_design_never_saw():
     from jaxbal import robustness as rb
 
     poles, info = br.design_poles(P, seed=1, n_draws=1024)
-    np.testing.assert_allclose(poles, np.asarray(br.DESIGNED_POLES), rtol=1e-7)  # stored set
+    # the stored set, to the search's own reproducibility: Adam scales each step by the inverse
+    # root of the squared-gradient average, so rounding-level differences in near-zero gradient
+    # components become steps of up to the learning rate. The stored set came from one x86-64
+    # CPU; on another (an AMD EPYC, same JAX and optax) the end point is 1.6e-3 away, and every
+    # claim below holds for it
+    np.testing.assert_allclose(poles, np.asarray(br.DESIGNED_POLES), rtol=1e-2)
     fresh, _, _ = rb.draw(jax.random.PRNGKey(2), 512, P, rb.SweepConfig())
     ok = np.asarray(br.spectral_abscissa(P, fresh, jnp.asarray(poles))) < 0
     assert stats.binomtest(int(ok.sum()), ok.size, info["train_stable_share"]).pvalue > 1e-3

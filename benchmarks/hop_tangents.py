@@ -1,0 +1,74 @@
+"""Cost of the hop's tangents: forward, one jvp, two and four tangents (jacfwd), 5 primals.
+
+Each workload is compiled once and timed in turns (one process, ``--rounds`` rounds), so the
+ratios to the forward hop are read round by round (this machine's speed drifts over minutes)::
+
+    python benchmarks/hop_tangents.py --rounds 5 [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jaxbal  # noqa: E402,F401  (float64, loop compilation: import before JAX computes)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--json", help="write the timings here")
+    args = ap.parse_args(argv)
+    if args.rounds < 1:
+        ap.error(f"--rounds must be >= 1, got {args.rounds}")
+
+    import jax
+    import jax.numpy as jnp
+
+    from jaxbal.hopsim import default_settings, hop_summary, simulate_hop
+    from jaxbal.robots import hopper2d as hop
+
+    P, sim = hop.load_params()
+    kw = dict(h=sim["h"], period=sim["period"], save_every=100, launch_duration=1.6)
+
+    def pair(eta):
+        s = default_settings(eta_d=eta, hop_length=0.5, pole_balance=5.0)
+        s = hop_summary(P, simulate_hop(P, s, **kw))
+        return jnp.stack([s["hop_length_m"], s["landing_capture_error_m"]])
+
+    eta = jnp.asarray((2.04, -1.45, -4.4, 7.5))
+    e1 = jnp.eye(4)
+    fns = {"forward": (pair, (eta,)),
+           "jvp_1": (lambda e: jax.jvp(pair, (e,), (e1[0],)), (eta,)),
+           "jvp_2": (lambda e: jax.vmap(lambda t: jax.jvp(pair, (e,), (t,))[1])(e1[:2]), (eta,)),
+           "jacfwd_4": (jax.jacfwd(pair), (eta,)),
+           "forward_b5": (jax.vmap(pair), (eta + jnp.zeros((5, 4)),))}
+    compiled = {k: jax.jit(f).lower(*a).compile() for k, (f, a) in fns.items()}
+    times = {k: [] for k in compiled}
+    for _ in range(args.rounds):
+        for k, c in compiled.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(c(*fns[k][1]))
+            times[k].append(time.perf_counter() - t0)
+    out = {}
+    for k, t in times.items():
+        r = [a / b for a, b in zip(t, times["forward"], strict=True)]
+        out[k] = {"median_s": statistics.median(t), "over_forward_median": statistics.median(r),
+                  "over_forward_min": min(r), "over_forward_max": max(r)}
+        print(f"{k:11s} {statistics.median(t) * 1e3:8.1f} ms   {statistics.median(r):5.2f}x the "
+              f"forward hop (range {min(r):.2f}-{max(r):.2f})")
+    if args.json:
+        tmp = Path(args.json).with_suffix(".tmp")
+        tmp.write_text(json.dumps({"rounds": args.rounds, "workloads": out}, indent=1))
+        tmp.replace(args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

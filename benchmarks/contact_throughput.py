@@ -128,8 +128,11 @@ def _box(n, seed=1):
     return mid + 2.0 * half * np.random.default_rng(seed).uniform(-1, 1, (n, 4))
 
 
-def _hop_workloads(quick):
-    import jax
+def hop_functions():
+    """The thesis hop as the benchmarks time it (config step, launch 1.6 s, pole 5, L_H = 0.5 m),
+    of the launch state ``eta``: ``summary(eta, checkpoint=False)`` (hop_summary's dict),
+    ``forward(eta)`` (hop length, capture error, rebalanced, diverged) and ``pair(eta)`` (the
+    hop length and capture error stacked, the Jacobian's outputs)."""
     import jax.numpy as jnp
 
     from jaxbal.hopsim import default_settings, hop_summary, simulate_hop
@@ -150,6 +153,14 @@ def _hop_workloads(quick):
         s = summary(eta)
         return jnp.stack([s["hop_length_m"], s["landing_capture_error_m"]])
 
+    return summary, forward, pair
+
+
+def _hop_workloads(quick):
+    import jax
+    import jax.numpy as jnp
+
+    summary, forward, pair = hop_functions()
     yield "hop_b1", forward, (jnp.asarray(THESIS_ETA),), 1
     for B in ((16,) if quick else (64, 256)):
         yield f"hop_b{B}", jax.vmap(forward), (jnp.asarray(_near(B)),), B

@@ -16,6 +16,9 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from contact_throughput import THESIS_ETA, hop_functions  # noqa: E402
 
 import jaxbal  # noqa: E402,F401  (float64, loop compilation: import before JAX computes)
 
@@ -31,18 +34,8 @@ def main(argv=None) -> int:
     import jax
     import jax.numpy as jnp
 
-    from jaxbal.hopsim import default_settings, hop_summary, simulate_hop
-    from jaxbal.robots import hopper2d as hop
-
-    P, sim = hop.load_params()
-    kw = dict(h=sim["h"], period=sim["period"], save_every=100, launch_duration=1.6)
-
-    def pair(eta):
-        s = default_settings(eta_d=eta, hop_length=0.5, pole_balance=5.0)
-        s = hop_summary(P, simulate_hop(P, s, **kw))
-        return jnp.stack([s["hop_length_m"], s["landing_capture_error_m"]])
-
-    eta = jnp.asarray((2.04, -1.45, -4.4, 7.5))
+    _, _, pair = hop_functions()
+    eta = jnp.asarray(THESIS_ETA)
     e1 = jnp.eye(4)
     fns = {"forward": (pair, (eta,)),
            "jvp_1": (lambda e: jax.jvp(pair, (e,), (e1[0],)), (eta,)),

@@ -86,21 +86,21 @@ def small_loop_bytes() -> int:
 def _with_backend_option(flags: str, key: str, value: int) -> str:
     """``XLA_FLAGS`` with ``key=value`` added to its ``--xla_backend_extra_options`` (a
     comma-separated list, created when absent; the flag's other options are kept)."""
+    prefix = "--xla_backend_extra_options="
     parts = flags.split()
     for i, part in enumerate(parts):
-        if part.startswith("--xla_backend_extra_options="):
-            opts = part.split("=", 1)[1]
-            parts[i] = f"{part},{key}={value}" if opts else f"{part}{key}={value}"
+        if part.startswith(prefix):
+            parts[i] = f"{part}{',' if part != prefix else ''}{key}={value}"
             return " ".join(parts)
-    return " ".join(parts + [f"--xla_backend_extra_options={key}={value}"])
+    return " ".join(parts + [f"{prefix}{key}={value}"])
 
 
 def _apply_loop_threshold() -> None:
     """Add jaxbal's small-loop threshold to ``XLA_FLAGS`` unless the flags name one already."""
     flags = _os.environ.get("XLA_FLAGS", "")
-    n = small_loop_bytes()
     if _SMALL_LOOP_OPTION not in flags:
-        _os.environ["XLA_FLAGS"] = _with_backend_option(flags, _SMALL_LOOP_OPTION, n)
+        _os.environ["XLA_FLAGS"] = _with_backend_option(flags, _SMALL_LOOP_OPTION,
+                                                        small_loop_bytes())
 
 
 _apply_precision()

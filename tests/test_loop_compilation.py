@@ -77,4 +77,4 @@ def test_single_trajectory_loop_is_one_function_and_results_move_by_rounding_onl
                       "xla_cpu_small_while_loop_byte_threshold=1024")
     assert hoisted and not default and not users
     scale = max(abs(v) for v in b)
-    assert max(abs(x - y) for x, y in zip(a, b)) < 1e-12 * scale
+    assert max(abs(x - y) for x, y in zip(a, b, strict=True)) < 1e-12 * scale

@@ -633,6 +633,10 @@ def dynamics_matrix_form(p: Params, state: State, tau) -> State:
     return State(q=dy, dq=ddy)
 
 
+#: the (row, column) pairs of a symmetric 5x5 matrix's lower triangle, row by row
+_LOWER5 = tuple((i, j) for i in range(5) for j in range(i + 1))
+
+
 def dynamics(p: Params, state: State, tau) -> State:
     """``dy/dt`` and ``d^2y/dt^2`` from (5.24) under the knee forces ``tau = (tau4 + tau6, tau5)``.
 
@@ -654,11 +658,11 @@ def dynamics(p: Params, state: State, tau) -> State:
     # the system's 15 distinct entries and its right-hand side feed the factorisation, both
     # triangular solves and the five outputs: kept in one buffer (the closed loop at B = 1 000
     # ran 1.8x faster)
-    kept = keep(tuple(M[i][j] for i in range(5) for j in range(i + 1)) + tuple(rhs), dy[0])
+    kept = keep(tuple(M[i][j] for i, j in _LOWER5) + tuple(rhs), dy[0])
     Mk = [[None] * 5 for _ in range(5)]
-    for n, (i, j) in enumerate((i, j) for i in range(5) for j in range(i + 1)):
-        Mk[i][j] = Mk[j][i] = kept[n]
-    return State(q=dy, dq=jnp.stack(_ldl_solve(Mk, list(kept[15:]))))
+    for (i, j), v in zip(_LOWER5, kept, strict=False):
+        Mk[i][j] = Mk[j][i] = v
+    return State(q=dy, dq=jnp.stack(_ldl_solve(Mk, list(kept[len(_LOWER5):]))))
 
 
 def kinetic_energy(p: Params, y, dy) -> jax.Array:

@@ -46,7 +46,7 @@ __all__ = ["MAX_HOST_DEVICES", "SMALL_LOOP_BYTES", "__version__", "float64_enabl
 #: (XLA's default: 1024); see the module docstring
 SMALL_LOOP_BYTES = 1_000_000
 _SMALL_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
-#: the most CPU host devices jaxbal asks for by default (each compiles its own copy of a program)
+#: the most CPU host devices jaxbal asks for by default (each holds a loaded copy of a program)
 MAX_HOST_DEVICES = 8
 _HOST_DEVICES_FLAG = "--xla_force_host_platform_device_count"
 

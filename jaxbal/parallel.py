@@ -11,9 +11,9 @@ as follows (:func:`batch_map`):
 2. **Devices.** Within a process the share runs in calls of ``D x chunk`` rows for ``D``
    local devices; block ``d`` of a call is placed on local device ``d``, which runs the
    one-device program on its ``chunk`` rows (the calls are made from threads, so the devices
-   work, and compile, at once). The last block is padded the same way, so there is one program
-   (compiled once per device); a device whose block of the last call would hold padding only
-   is left idle.
+   work at once). The last block is padded the same way, so there is one program: it is
+   compiled once and its executable loaded onto every device; a device whose block of the last
+   call would hold padding only is left idle.
 3. **Merge.** The padding is dropped and the shares are gathered to every process
    (``multihost_utils.process_allgather``; CPU processes need a collectives implementation,
    gloo by default), in row order. Output writers run on process 0 only (:func:`is_writer`).
@@ -242,7 +242,9 @@ def batch_map(fn: Callable, args: Any, *, chunk: int | None = None, progress: bo
             lo_d = c * step + d * block
             args_d.append(jax.tree_util.tree_unflatten(
                 treedef, [jax.device_put(x[lo_d:lo_d + block], devices[d]) for x in mine]))
-        per_dev = _on_each_device(f, args_d)
+        if c == 0:
+            runners = _per_device_programs(f, args_d, devices)
+        per_dev = _on_each_device(runners[:use], args_d)
         per_dev += [per_dev[-1]] * (n_dev - use)   # stand-ins for padding-only blocks
         res = jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]),
                                      *per_dev)
@@ -258,16 +260,68 @@ def batch_map(fn: Callable, args: Any, *, chunk: int | None = None, progress: bo
     return jax.tree_util.tree_map(lambda x: x[:n], local)
 
 
-def _on_each_device(f: Callable, args: list) -> list:
-    """``[f(a) for a in args]``, each ``a`` on its own device; with several devices the calls are
-    made from threads, so that the first call's compilation for each device (a program is
-    compiled per device) runs on all cores at once rather than one after the other."""
+def _on_each_device(fs: list, args: list) -> list:
+    """``[f(a) for f, a in zip(fs, args)]``, each ``a`` on its own device; with several devices
+    the calls are made from threads, so that the devices work at once."""
     if len(args) == 1:
-        return [f(args[0])]
+        return [fs[0](args[0])]
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(len(args)) as pool:
-        return list(pool.map(f, args))
+        return list(pool.map(lambda fa: fa[0](fa[1]), zip(fs, args, strict=True)))
+
+
+def _per_device_programs(f: Callable, args: list, devices: list) -> list:
+    """One callable per device of ``args`` (block ``d`` lies on ``devices[d]``).
+
+    A one-device program is compiled for a fixed device, so calling ``f`` on each device would
+    compile the same program once per device. Instead it is compiled once, for device 0, and its
+    executable is loaded onto the other devices with their own device assignment (the machine
+    code does not depend on the device; the copies give the bits of the original). Where that
+    is not possible (``f`` is not a ``jax.jit`` function, or the runtime refuses), each device
+    compiles its own copy (from threads, so the compiles run at once)."""
+    if len(args) == 1 or not hasattr(f, "lower"):
+        return [f] * len(args)
+    try:
+        c0 = f.lower(args[0]).compile()
+        payload = _serialize(c0)
+        return [c0] + [_load_on(payload, dev) for dev in devices[1:len(args)]]
+    except Exception as exc:  # noqa: BLE001  (private runtime API: fall back, never fail)
+        log.debug(f"compiling per device ({type(exc).__name__}: {exc})")
+        return [f] * len(args)
+
+
+def _serialize(compiled):
+    from jax.experimental import serialize_executable
+
+    return serialize_executable.serialize(compiled)
+
+
+def _load_on(payload, device):
+    """The serialised one-device executable ``payload`` loaded to run on ``device``."""
+    import io
+
+    from jax._src.lib import xla_client as xc
+    from jax.experimental import serialize_executable as se
+
+    data, in_tree, out_tree = payload
+
+    class _OnDevice(se._JaxPjrtUnpickler):  # noqa: SLF001
+        def __init__(self, file):
+            super().__init__(file, device.client, [device])
+            self.devices_by_id = {d.id: device for d in device.client.devices()}
+
+        def persistent_load(self, pid):
+            if pid[0] == "exec":
+                opts = xc.CompileOptions()
+                opts.device_assignment = xc.DeviceAssignment.create(np.array([[device.id]]))
+                return self.backend.deserialize_executable(pid[1], self.execution_devices,
+                                                           opts)
+            return super().persistent_load(pid)
+
+    unloaded, args_info, no_kwargs = _OnDevice(io.BytesIO(data)).load()
+    return jax.stages.Compiled(unloaded.load(), [], in_tree.unflatten(args_info), out_tree,
+                               no_kwargs=no_kwargs)
 
 
 def sharded(f: Callable, *, chunk: int | None = None, desc: str = "batch") -> Callable:

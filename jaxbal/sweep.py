@@ -181,7 +181,7 @@ def _values(p: b2d.Params) -> tuple:
 def _batched_run(key: tuple):
     """The jitted, vmapped closed loop of one grid row, for the static settings ``key``.
 
-    Cached so that sweeps with the same settings reuse the compiled program (one per device)
+    Cached so that sweeps with the same settings reuse the compiled program
     instead of tracing and compiling it again; the key holds the parameter values, not arrays.
     """
     pvals, mvals, t_final, dt, tolerance, save_every, controller = key

@@ -25,9 +25,13 @@ def one(y0):
     sc = og.Scenario(y0=y0, psi_d=z, theta_d0=z, rate=z, theta_on=z)
     return og.simulate(p, bs.HAND_TUNED, sc, dt=1e-3, T=0.5, save_every=50).y[-1]
 pert = np.random.default_rng(0).uniform(-0.01, 0.01, (6, 5)); pert[:, 0] = 0.0
+compiles = []
+jax.monitoring.register_event_duration_secs_listener(
+    lambda name, _, **kw: compiles.append(1) if name.endswith("backend_compile_duration") else 0)
 out = parallel.batch_map(jax.vmap(one), y1 + pert, chunk=3)
 print(jax.local_device_count())
 print(" ".join(v.hex() for v in np.asarray(out).ravel()))
+print(len(compiles))
 """
 
 
@@ -37,8 +41,8 @@ def _probe(**env_overrides):
     out = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True,
                          cwd=ROOT)
     assert out.returncode == 0, out.stderr
-    n, values = out.stdout.split("\n")[:2]
-    return int(n), values
+    n, values, compiles = out.stdout.split("\n")[:3]
+    return int(n), values, int(compiles)
 
 
 def _cores() -> int:
@@ -65,10 +69,13 @@ def test_settings_from_the_environment_are_checked(monkeypatch, name, read, defa
 def test_devices_follow_the_setting_and_a_split_batch_is_bitwise_the_one_device_batch():
     """Importing jaxbal gives JAXBAL_HOST_DEVICES CPU devices (a count the user's XLA_FLAGS
     names wins); a batch of 3D closed loops split over 1, 2 or 3 devices in blocks of 3 rows
-    gives the same bits (each device runs the one-device program on its block)."""
-    n1, one = _probe(JAXBAL_HOST_DEVICES="1")
-    n2, two = _probe(JAXBAL_HOST_DEVICES="2")
-    n3, users = _probe(JAXBAL_HOST_DEVICES="2", XLA_FLAGS="--xla_force_host_platform_device_count=3")
+    gives the same bits (each device runs the one-device program on its block), and the program
+    is compiled as often as on one device (once, then loaded onto the other devices)."""
+    n1, one, c1 = _probe(JAXBAL_HOST_DEVICES="1")
+    n2, two, c2 = _probe(JAXBAL_HOST_DEVICES="2")
+    n3, users, c3 = _probe(JAXBAL_HOST_DEVICES="2",
+                           XLA_FLAGS="--xla_force_host_platform_device_count=3")
     assert (n1, n2, n3) == (1, 2, 3)
     assert one == two == users
+    assert c1 >= 1 and c2 == c1 and c3 == c1
     assert np.all(np.isfinite([float.fromhex(v) for v in one.split()]))

@@ -1,6 +1,9 @@
 """Cost of the hop's tangents: forward, one jvp, two and four tangents (jacfwd), the four
 tangents each with its own copy of the primal (jvp_b4), the four tangents through
-``jax.linearize`` (linearize_4), 5 primals.
+``jax.linearize`` (linearize_4), 5 primals; and the launch search's own pair of functions
+(:func:`jaxbal.optimise.launch.make_hop_fn` at the same step, one launch state): its summary
+(search_forward) and its summary with the 2 x 4 Jacobian, whose tangents ride along the launch
+and ``jac_horizon`` seconds after it only (search_jac_1.0 and search_jac_0.5).
 
 Each workload is compiled once and timed in turns (one process, ``--rounds`` rounds), so the
 ratios to the forward hop are read round by round (this machine's speed drifts over minutes)::
@@ -36,8 +39,15 @@ def main(argv=None) -> int:
     import jax
     import jax.numpy as jnp
 
+    from jaxbal.optimise.launch import make_hop_fn
+    from jaxbal.robots import hopper2d as hop
+
     _, _, pair = hop_functions()
     eta = jnp.asarray(THESIS_ETA)
+    P, sim = hop.load_params()
+    step = dict(h=sim["h"], period=sim["period"], launch_duration=1.6)
+    search_fwd, search_jac = (f.__wrapped__ for f in make_hop_fn(P, **step))
+    search_jac_05 = make_hop_fn(P, jac_horizon=0.5, **step)[1].__wrapped__
     e1 = jnp.eye(4)
     fns = {"forward": (pair, (eta,)),
            "jvp_1": (lambda e: jax.jvp(pair, (e,), (e1[0],)), (eta,)),
@@ -49,7 +59,10 @@ def main(argv=None) -> int:
            # linearise once (the primal and its partial derivatives, stored per step), then
            # push the four tangents through the linear map in one vmap
            "linearize_4": (lambda e: jax.vmap(jax.linearize(pair, e)[1])(e1).T, (eta,)),
-           "forward_b5": (jax.vmap(pair), (eta + jnp.zeros((5, 4)),))}
+           "forward_b5": (jax.vmap(pair), (eta + jnp.zeros((5, 4)),)),
+           "search_forward": (search_fwd, (eta[None],)),
+           "search_jac_1.0": (search_jac, (eta[None],)),
+           "search_jac_0.5": (search_jac_05, (eta[None],))}
     compiled = {k: jax.jit(f).lower(*a).compile() for k, (f, a) in fns.items()}
     times = {k: [] for k in compiled}
     for _ in range(args.rounds):
@@ -59,11 +72,13 @@ def main(argv=None) -> int:
             times[k].append(time.perf_counter() - t0)
     out = {}
     for k, t in times.items():
-        r = [a / b for a, b in zip(t, times["forward"], strict=True)]
-        out[k] = {"median_s": statistics.median(t), "over_forward_median": statistics.median(r),
+        of = "search_forward" if k.startswith("search_jac") else "forward"
+        r = [a / b for a, b in zip(t, times[of], strict=True)]
+        out[k] = {"median_s": statistics.median(t), "over": of,
+                  "over_forward_median": statistics.median(r),
                   "over_forward_min": min(r), "over_forward_max": max(r)}
-        print(f"{k:11s} {statistics.median(t) * 1e3:8.1f} ms   {statistics.median(r):5.2f}x the "
-              f"forward hop (range {min(r):.2f}-{max(r):.2f})")
+        print(f"{k:14s} {statistics.median(t) * 1e3:8.1f} ms   {statistics.median(r):5.2f}x "
+              f"{of} (range {min(r):.2f}-{max(r):.2f})")
     if args.json:
         tmp = Path(args.json).with_suffix(".tmp")
         tmp.write_text(json.dumps({"rounds": args.rounds, "workloads": out}, indent=1))

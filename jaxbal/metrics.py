@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxbal import stats
+
 __all__ = ["settling_time", "rise_time", "overshoot", "opposite_motion", "step_metrics"]
 
 
@@ -29,14 +31,8 @@ def settling_time(t, y, y0, target, band: float = 0.02, band_abs: float | None =
     t = np.asarray(t, float)
     y = np.asarray(y, float)
     tol = _band(y0, target, band, band_abs)
-    err = np.abs(y - target)
-    outside = ~(err <= tol)  # NaN counts as outside
-    if outside[-1]:
-        return float("inf")
-    if not outside.any():
-        return float(t[0])
-    last = np.nonzero(outside)[0][-1]
-    return float(t[last + 1])
+    outside = ~(np.abs(y - target) <= tol)  # NaN counts as outside
+    return float(stats.settling_time(t, outside))
 
 
 def rise_time(t, y, y0, target, fraction: float = 0.9) -> float:

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxbal import hardware as hwm
-from jaxbal import logs, parallel
+from jaxbal import logs, parallel, stats
 from jaxbal.commands import Command
 from jaxbal.config import ConfigError, Field, read_toml, validate_table
 from jaxbal.control import baselines as bl
@@ -182,10 +182,7 @@ def _one(plant: b2d.Params, bias, q2_0, *, hw, chain, model, cfg: SweepConfig, b
         q_end = jnp.mean(q[-n_rest:], axis=0)
         tail = q[-n_rest:]
         at_rest = jnp.all(jnp.max(tail, axis=0) - jnp.min(tail, axis=0) < band)
-        outside = jnp.any(~(jnp.abs(q - q_end) <= band), axis=1)
-        last_out = jnp.max(jnp.where(outside, jnp.arange(ts.shape[0]), -1))
-        settle = jnp.where(last_out < 0, 0.0, ts[jnp.minimum(last_out + 1, ts.shape[0] - 1)])
-        settle = jnp.where(outside[-1], jnp.inf, settle)
+        settle = stats.settling_time(ts, jnp.any(~(jnp.abs(q - q_end) <= band), axis=1))
         ok = ~run.traj.diverged & ~fell & at_rest
         out.append({"success": ok, "diverged": run.traj.diverged, "fell": fell,
                     "q1_err_deg": jnp.degrees(q_end[0] - jnp.pi / 2),

@@ -19,9 +19,10 @@ not needed at run time; the tests check every function against ``scipy.stats``):
 * :func:`bootstrap_median_ratio_interval`: a percentile-bootstrap interval of
   ``median(a) / median(b)`` for two independent samples;
 * :func:`pareto_front`: the non-dominated entries when one score is maximised and another
-  minimised (success rate against settling time).
-
-Settling times are :func:`jaxbal.metrics.settling_time`.
+  minimised (success rate against settling time);
+* :func:`settling_time`: the instant after which a signal stays inside its band, from the
+  samples outside it (the step metrics, the robustness sweeps and the swivel-gain sweeps all
+  use it; NumPy in, NumPy out, and traceable with JAX arrays).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ import numpy as np
 
 __all__ = ["McNemar", "bootstrap_median_ratio_interval", "clopper_pearson_interval",
            "geometric_count_median", "mcnemar", "mcnemar_exact_p", "pareto_front",
-           "wilson_interval"]
+           "settling_time", "wilson_interval"]
 
 
 def _counts(k, n) -> tuple[int, int]:
@@ -181,3 +182,26 @@ def pareto_front(maximise, minimise) -> list[int]:
     strict = (up[None, :] > up[:, None]) | (down[None, :] < down[:, None])
     dominated = np.any(ge & le & strict, axis=1)   # row i: some j dominates i
     return [int(i) for i in np.flatnonzero(~dominated)]
+
+
+def settling_time(ts, outside):
+    """First sample time after which a signal stays inside its band.
+
+    ``outside`` (..., N) marks the samples outside the band (a NaN sample should count as
+    outside), taken at times ``ts`` (N,). Returns the time of the sample after the last one
+    outside, ``ts[0]`` if none is outside, and ``inf`` if the last sample is outside (the
+    signal never settles within the record). Leading axes of ``outside`` are batch axes. With
+    NumPy inputs the result is NumPy; with JAX arrays (or under ``jit``/``vmap``) it is
+    computed with ``jax.numpy``.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    xp = jnp if any(isinstance(a, jax.Array | jax.core.Tracer) for a in (ts, outside)) else np
+    ts, outside = xp.asarray(ts), xp.asarray(outside).astype(bool)
+    n = ts.shape[-1]
+    if outside.shape[-1:] != (n,):
+        raise ValueError(f"outside has {outside.shape[-1:]} samples on its last axis, ts has {n}")
+    last = xp.max(xp.where(outside, xp.arange(n), -1), axis=-1)
+    t = xp.where(last < 0, ts[0], ts[xp.minimum(last + 1, n - 1)])
+    return xp.where(outside[..., -1], xp.inf, t)

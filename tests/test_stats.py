@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import numpy as np
 import pytest
 from scipy import stats as ss
@@ -128,3 +129,41 @@ def test_pareto_front_keeps_exactly_the_non_dominated_entries():
     assert stats.pareto_front(u, d) == brute
     with pytest.raises(ValueError, match="one length"):
         stats.pareto_front([1.0, 2.0], [1.0])
+
+
+def _settle_brute(ts, outside):
+    """The definition read literally: the earliest sample time from which every later sample
+    is inside the band."""
+    for i in range(len(ts)):
+        if not outside[i:].any():
+            return ts[i]
+    return np.inf
+
+
+def test_settling_time_is_the_last_exit_from_the_band_batched_and_traced():
+    rng = np.random.default_rng(3)
+    ts = np.linspace(0.0, 2.0, 41)
+    # runs that leave the band at random instants and sometimes end outside it
+    outside = rng.random((200, 41)) < rng.uniform(0.0, 0.4, (200, 1))
+    outside[::7] = False          # never outside: settles at ts[0]
+    outside[3::11, -1] = True     # ends outside: never settles
+    ref = np.array([_settle_brute(ts, o) for o in outside])
+    got = stats.settling_time(ts, outside)
+    assert isinstance(got, np.ndarray)
+    np.testing.assert_array_equal(got, ref)
+    assert np.isinf(ref).sum() >= 18 and (ref == 0.0).sum() >= 29
+    # the same numbers from JAX arrays, under jit and vmap
+    traced = jax.jit(jax.vmap(stats.settling_time, in_axes=(None, 0)))(ts, outside)
+    np.testing.assert_array_equal(np.asarray(traced), ref)
+    with pytest.raises(ValueError, match="samples"):
+        stats.settling_time(ts[:-1], outside)
+
+
+def test_step_settling_time_counts_nan_as_outside():
+    from jaxbal.metrics import settling_time
+
+    t = np.linspace(0.0, 1.0, 11)
+    y = np.array([0.0, 0.5, 0.9, 1.1, 0.99, 1.0, np.nan, 1.0, 1.0, 1.0, 1.0])
+    assert settling_time(t, y, 0.0, 1.0, band=0.02) == t[7]
+    assert settling_time(t[:6], y[:6], 0.0, 1.0, band=0.02) == t[4]
+    assert settling_time(t, np.r_[y[:10], 2.0], 0.0, 1.0) == np.inf

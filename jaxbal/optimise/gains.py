@@ -510,17 +510,10 @@ def robustness(p: b3.Params, gain_sets: dict[str, bs.SwivelGains], *, n: int = 1
                                  "x_err_m": [-x_max, x_max], "theta_rad": [-np.pi, np.pi]},
                  "sets": {}}
     for name, gains in gain_sets.items():
-        settle = np.full(n, np.inf)
         # blocks of ``chunk`` starts per device and call, over all devices and processes
         ts, err, div = parallel.batch_map(lambda y, g=gains: run(g, y), y0, chunk=chunk,
                                           jit=False, desc=f"swivel sweep {name}")
-        ts = ts[0]
-        outside = ~(err <= band)
-        for j in range(n):
-            if div[j] or outside[j, -1]:
-                continue
-            idx = np.nonzero(outside[j])[0]
-            settle[j] = ts[0] if idx.size == 0 else ts[idx[-1] + 1]
+        settle = np.where(div, np.inf, stats.settling_time(ts[0], ~(err <= band)))
         ok = np.isfinite(settle)
         out["sets"][name] = {
             "gains": _gains_record(gains),

@@ -20,7 +20,12 @@ generalisation of (3.30)–(3.32). Helpers for the robots of the library:
 
 Coefficients are those of the *monic* polynomial, highest power first (``lam^n … lam^0``), and
 are computed with the Faddeev–LeVerrier recursion (exact arithmetic on the matrix; no
-eigenvalues, which are ill-conditioned for the repeated poles of (3.31)).
+eigenvalues, which are ill-conditioned for the repeated poles of (3.31): an n-fold eigenvalue is
+only determined to ~eps^(1/n), its polynomial's coefficients to ~eps).
+
+For a linear model ``(A, B)`` given as matrices (the baselines of §3.6.2 design on one),
+:func:`controllability_matrix` and :func:`ackermann` give the controllability matrix
+``[B, AB, ..., A^(n-1) B]`` and Ackermann's single-input pole placement.
 """
 
 from __future__ import annotations
@@ -33,7 +38,9 @@ import numpy as np
 
 __all__ = [
     "AffineCharpoly",
+    "ackermann",
     "charpoly_coeffs",
+    "controllability_matrix",
     "poly_from_roots",
     "jacobian",
     "affine_charpoly",
@@ -83,6 +90,28 @@ def poly_from_roots(roots) -> jax.Array:
         c = jnp.concatenate([c, jnp.zeros((1,), c.dtype)]) - r * jnp.concatenate(
             [jnp.zeros((1,), c.dtype), c])
     return jnp.real(c)
+
+
+def controllability_matrix(A, B) -> jax.Array:
+    """``[B, A B, ..., A^(n-1) B]`` (n x n m) of the linear model ``dx/dt = A x + B u``; full
+    rank n if and only if the model is controllable (Kalman)."""
+    A = jnp.asarray(A)
+    n = A.shape[0]
+    b = jnp.asarray(B).reshape(n, -1)
+    return jnp.concatenate([jnp.linalg.matrix_power(A, k) @ b for k in range(n)], axis=1)
+
+
+def ackermann(A, B, poles) -> jax.Array:
+    """Ackermann's formula: the gain row ``K`` (1 x n) with ``eig(A - B K) = poles`` for a
+    single-input ``(A, B)``: ``K = e_n^T C^-1 phi(A)``, ``C`` the controllability matrix and
+    ``phi`` the monic polynomial with roots ``poles``."""
+    A = jnp.asarray(A)
+    n = A.shape[0]
+    ctrb = controllability_matrix(A, B)
+    coeffs = jnp.real(jnp.poly(jnp.asarray(poles)))  # s^n + a1 s^(n-1) + ... + an
+    phi = sum(coeffs[k] * jnp.linalg.matrix_power(A, n - k) for k in range(n + 1))
+    en = jnp.zeros((1, n), A.dtype).at[0, n - 1].set(1.0)
+    return en @ jnp.linalg.solve(ctrb, phi)
 
 
 def jacobian(f: Callable, x_eq, k) -> jax.Array:

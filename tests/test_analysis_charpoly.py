@@ -33,6 +33,27 @@ def test_faddeev_leverrier_matches_numpy():
                                [1, 6, 11, 6])
 
 
+def test_controllability_rank_and_ackermann_place_the_poles():
+    """A random single-input model is controllable (Kalman rank n) and Ackermann's gain gives
+    A - B K the requested characteristic polynomial; a model with a mode the input cannot reach
+    (a decoupled block) has a rank-deficient controllability matrix."""
+    rng = np.random.default_rng(1)
+    A, B = rng.normal(size=(4, 4)), rng.normal(size=(4, 1))
+    C = np.asarray(analysis.controllability_matrix(A, B))
+    assert C.shape == (4, 4) and np.linalg.matrix_rank(C) == 4
+    np.testing.assert_allclose(C[:, 2], A @ A @ B[:, 0], rtol=1e-12)
+    poles = np.array([-1.0, -2.0, -3.0 + 1.0j, -3.0 - 1.0j])
+    K = np.asarray(analysis.ackermann(A, B, poles))
+    np.testing.assert_allclose(analysis.charpoly_coeffs(jnp.asarray(A - B @ K)),
+                               np.real(np.poly(poles)), rtol=1e-9, atol=1e-9)
+    A_dec = A.copy()
+    A_dec[3, :3] = 0.0
+    A_dec[:3, 3] = 0.0
+    B_dec = B.copy()
+    B_dec[3] = 0.0
+    assert np.linalg.matrix_rank(np.asarray(analysis.controllability_matrix(A_dec, B_dec))) == 3
+
+
 @pytest.mark.parametrize("q2d", [0.0, -PI2, -0.6])
 def test_balancer2d_split_reproduces_313(body, q2d):
     """The numerical split equals the closed form (3.13)-(3.14) for any gains."""

@@ -70,6 +70,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from jaxbal.analysis import ackermann, charpoly_coeffs
 from jaxbal.commands import Command
 from jaxbal.robots import balancer2d as b2d
 
@@ -163,35 +164,6 @@ def lqr_gain(A, B, Q, R):
     R = jnp.atleast_2d(jnp.asarray(R, dtype=jnp.result_type(float)))
     P = care(A, B, Q, R)
     return jnp.linalg.solve(R, B.T @ P), P
-
-
-def charpoly_coeffs(M):
-    """Characteristic polynomial ``det(sI - M)``, coefficients of s^n … s^0 (Faddeev–LeVerrier).
-
-    Unlike the eigenvalues, these are well conditioned at a repeated root (an n-fold
-    eigenvalue is only determined to ~eps^(1/n)), so the tests compare them.
-    """
-    M = jnp.asarray(M)
-    n = M.shape[0]
-    eye = jnp.eye(n, dtype=M.dtype)
-    coeffs = [jnp.ones((), M.dtype)]
-    Mk = jnp.zeros_like(M)
-    for k in range(1, n + 1):
-        Mk = M @ Mk + coeffs[-1] * eye
-        coeffs.append(-jnp.trace(M @ Mk) / k)
-    return jnp.stack(coeffs)
-
-
-def ackermann(A, B, poles):
-    """Ackermann's formula: ``K`` with ``eig(A - B K) = poles`` for single-input (A, B)."""
-    A = jnp.asarray(A)
-    n = A.shape[0]
-    b = jnp.asarray(B).reshape(n, 1)
-    ctrb = jnp.concatenate([jnp.linalg.matrix_power(A, k) @ b for k in range(n)], axis=1)
-    coeffs = jnp.real(jnp.poly(jnp.asarray(poles)))  # s^n + a1 s^(n-1) + ... + an
-    phi = sum(coeffs[k] * jnp.linalg.matrix_power(A, n - k) for k in range(n + 1))
-    en = jnp.zeros((1, n), A.dtype).at[0, n - 1].set(1.0)
-    return en @ jnp.linalg.solve(ctrb, phi)
 
 
 def state_feedback_controller(p: b2d.Params, K) -> Callable:

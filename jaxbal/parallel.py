@@ -283,18 +283,14 @@ def _per_device_programs(f: Callable, args: list, devices: list) -> list:
     if len(args) == 1 or not hasattr(f, "lower"):
         return [f] * len(args)
     try:
+        from jax.experimental import serialize_executable
+
         c0 = f.lower(args[0]).compile()
-        payload = _serialize(c0)
+        payload = serialize_executable.serialize(c0)
         return [c0] + [_load_on(payload, dev) for dev in devices[1:len(args)]]
     except Exception as exc:  # noqa: BLE001  (private runtime API: fall back, never fail)
         log.debug(f"compiling per device ({type(exc).__name__}: {exc})")
         return [f] * len(args)
-
-
-def _serialize(compiled):
-    from jax.experimental import serialize_executable
-
-    return serialize_executable.serialize(compiled)
 
 
 def _load_on(payload, device):

@@ -197,7 +197,7 @@ def settling_time(ts, outside):
     import jax
     import jax.numpy as jnp
 
-    xp = jnp if any(isinstance(a, jax.Array | jax.core.Tracer) for a in (ts, outside)) else np
+    xp = jnp if isinstance(ts, jax.Array) or isinstance(outside, jax.Array) else np  # tracers too
     ts, outside = xp.asarray(ts), xp.asarray(outside).astype(bool)
     n = ts.shape[-1]
     if outside.shape[-1:] != (n,):

@@ -350,11 +350,14 @@ def fig_compare(out, plant, fig_id, bias_deg, runners):
 
 def fig_bias_robust(out, hw, chain, nsub, plant, model, bias_deg=1.0, robust=None):
     """Momentum vs bias-robust controller in the fig3.10 / fig3.11 conditions (``robust``: the
-    bias-robust law on ``model``; default the integral law with its poles at -P)."""
+    bias-robust law on ``model``; default :func:`jaxbal.control.bias_robust.rest_integral_controller`:
+    the momentum law through the transient, the integral law from the first calm instant)."""
     from jaxbal.control import bias_robust as br
 
     bias = jnp.asarray(np.radians(bias_deg))
-    robust = br.bias_robust_controller(model, P) if robust is None else robust
+    default = robust is None
+    if default:
+        robust = br.rest_integral_controller(model, period=float(hw.period))
     runners = {"momentum": hardware_runner(plant, model, hw, chain, nsub, T_SET),
                "bias_robust": hardware_runner(plant, model, hw, chain, nsub, T_SET,
                                               balance=robust)}
@@ -375,7 +378,8 @@ def fig_bias_robust(out, hw, chain, nsub, plant, model, bias_deg=1.0, robust=Non
             data[f"{case}_{name}_V"] = np.asarray(run.traj.us["V"])
             data["t"] = t
             ls = "-" if name == "bias_robust" else "--"
-            lab = "bias-robust (poles -7)" if name == "bias_robust" else "momentum (p=7)"
+            lab = ("bias-robust (momentum, then integral at rest)" if name == "bias_robust"
+                   else "momentum (p=7)")
             axs[0, col].plot(t, np.degrees(q[:, 0] - q1d), ls, label=lab)
             axs[1, col].plot(t, np.degrees(q[:, 1] - q2d), ls, label=lab)
             axs[2, col].plot(t, data[f"{case}_{name}_V"], ls, lw=0.7, label=lab)
@@ -416,9 +420,12 @@ def fig_bias_robust(out, hw, chain, nsub, plant, model, bias_deg=1.0, robust=Non
         "controller, the controller's model (Table 3.1), encoders, observer (3.34)-(3.35), DC "
         f"motor and PI velocity servo, +-48 V, and a {bias_deg:g} deg bias on the passive "
         "joint's encoder. Both controllers run on the controller's model. The bias-robust law "
-        "(jaxbal.control.bias_robust) is (3.12) with an integral of the knee error, its five "
-        "linearised poles at -7 and the command weighted so that the integral's pole is "
-        "cancelled in the command's transfer function. Steady-state errors are the mean over "
+        "(jaxbal.control.bias_robust.RestIntegralController) is (3.12) at the reading "
+        "calibrated at rest until the first calm sample after 0.6 s (observer rates below "
+        "0.3 rad/s), then (3.12) with an integral of the knee error, linearised poles "
+        "(s + 7)^4 (s + 3) and the command weighted so that the integral's pole is cancelled "
+        "in the command's transfer function; it falls back to (3.12) if a rate then exceeds "
+        "0.5 rad/s. Steady-state errors are the mean over "
         "the last second minus the command; settling times are the 2 % band of each joint's "
         "step around the command (bias-robust) and, for the momentum controller, around the "
         "value where it ends (momentum_*_settling_to_final_s: it never reaches the command); "
@@ -428,7 +435,10 @@ def fig_bias_robust(out, hw, chain, nsub, plant, model, bias_deg=1.0, robust=Non
     write_result(out, "bias_robust", "A balance controller that rejects a constant sensor bias",
                  fig=fig, data=data, metrics=m, chapter=CHAPTER, notes=notes,
                  config=_chain_cfg(chain, hw, nsub, bias_deg)
-                 | {"t_final": T_SET, "integral_pole": P})
+                 | {"t_final": T_SET}
+                 | ({"law": "RestIntegralController", "t_on": robust.t_on,
+                     "w_rest": robust.w_rest, "w_lim": robust.w_lim,
+                     "integral_pole": robust.integral.integral_pole} if default else {}))
     return m
 
 

@@ -196,7 +196,8 @@ def simulate_chunk(cfg: SweepConfig):
     hw, _, _ = hwm.load_hardware(cfg.hardware)
     nominal = b2d.load_params(cfg.model, "simulator")
     balances = [bl.CONTROLLERS[n](nominal) if n in bl.CONTROLLERS
-                else br.bias_robust_controller(nominal, 7.0) for n in NAMES]
+                else br.rest_integral_controller(nominal, period=float(hw.period))
+                for n in NAMES]
     fn = lambda p, b, q2: _one(p, b, q2, hw=hw, chain=_chain(cfg), model=nominal,  # noqa: E731
                                cfg=cfg, balances=balances)
     return jax.jit(jax.vmap(fn)), nominal

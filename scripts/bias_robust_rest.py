@@ -10,7 +10,8 @@ schedule (1.2, 2.0) s and the detector's defaults were chosen on training draws 
 ``experiments.ch3_hardware`` with each law in place of its default.
 
 Usage: ``python scripts/bias_robust_rest.py [--seed 0] [--n 4000] [--times 1.2,2.0;1.2,2.2]
-[--detect 0.1,0.1,0.4[,max_updates,gain,deadline]] [--hardware DIR] [--no-sweep]
+[--detect 0.1,0.1,0.4[,max_updates,gain,deadline]] [--late t_on,w_rest,w_lim,pole]
+[--hardware DIR] [--no-sweep]
 [--out FILE.json]``
 """
 
@@ -48,6 +49,9 @@ def main(argv=None) -> int:
                     help="rest-detector laws w_rest,window,spacing[,max_updates[,gain[,deadline]]] "
                     "(rad/s, s, s, -, -, s; max_updates or deadline 0: none; omitted: the "
                     "class defaults), ';'-separated")
+    ap.add_argument("--late", default="",
+                    help="RestIntegralController laws t_on,w_rest,w_lim,integral_pole "
+                    "(s, rad/s, rad/s, rad/s), ';'-separated")
     ap.add_argument("--out", default=None)
     ap.add_argument("--hardware", default=None, metavar="DIR",
                     help="also write the bias_robust hardware-chain figure of "
@@ -74,14 +78,21 @@ def main(argv=None) -> int:
         if d.get("max_updates") is not None:
             d["max_updates"] = int(d["max_updates"])
     probe = [br.rest_detect_controller(nominal, **d) for d in dets]
+    lates = [tuple(float(x) for x in s.split(",")) for s in args.late.split(";") if s]
+    if any(len(v) != 4 for v in lates):
+        ap.error(f"--late: each law is t_on,w_rest,w_lim,integral_pole, got {args.late!r}")
     names = (["momentum"] + [f"rest_update_{'_'.join(f'{t:g}' for t in s)}" for s in scheds]
-             + [_name(c, keys) for c in probe])
+             + [_name(c, keys) for c in probe]
+             + [f"rest_integral_{'_'.join(f'{x:g}' for x in v)}" for v in lates])
     balances = ([mc.momentum_controller(nominal, 7.0)]
                 + [br.rest_update_controller(nominal, s, period=float(hw.period)) for s in scheds]
-                + [br.rest_detect_controller(nominal, **d, period=float(hw.period)) for d in dets])
+                + [br.rest_detect_controller(nominal, **d, period=float(hw.period)) for d in dets]
+                + [br.rest_integral_controller(nominal, t_on=v[0], w_rest=v[1], w_lim=v[2],
+                                               integral_pole=v[3], period=float(hw.period))
+                   for v in lates])
     out = {"seed": seed, "n": n}
     if args.hardware:
-        out["hardware"] = hardware(args.hardware, names[1:], scheds, dets)
+        out["hardware"] = hardware(args.hardware, names[1:], scheds, dets, lates)
     if args.no_sweep:
         _write(args.out, out)
         return 0
@@ -121,7 +132,7 @@ def _write(path, out):
         os.replace(path + ".tmp", path)
 
 
-def hardware(root, names, scheds, dets):
+def hardware(root, names, scheds, dets, lates=()):
     """The bias_robust figure of experiments.ch3_hardware (fig3.10 / fig3.11 conditions, the
     whole chain, 1 deg bias) with each law in place of the default, on the controller's model.
     Returns ``{law: metrics}`` (ss errors, settling ratios, peak and saturated voltage)."""
@@ -132,7 +143,10 @@ def hardware(root, names, scheds, dets):
         model = plant
     chain = chain.replace(bias=True)          # as ch3_hardware.main
     laws = ([br.rest_update_controller(model, s, period=float(hw.period)) for s in scheds]
-            + [br.rest_detect_controller(model, **d, period=float(hw.period)) for d in dets])
+            + [br.rest_detect_controller(model, **d, period=float(hw.period)) for d in dets]
+            + [br.rest_integral_controller(model, t_on=v[0], w_rest=v[1], w_lim=v[2],
+                                           integral_pole=v[3], period=float(hw.period))
+               for v in lates])
     res = {}
     for name, law in zip(names, laws, strict=True):
         m = ch.fig_bias_robust(os.path.join(root, name), hw, chain, nsub, plant, model,

@@ -310,3 +310,99 @@ def test_rest_detect_law_never_updates_while_the_readings_say_the_robot_moves():
         br.rest_detect_controller(P, w_rest=-0.1)
     with pytest.raises(ValueError, match="max_updates"):
         br.rest_detect_controller(P, max_updates=0)
+
+
+LATE = br.rest_integral_controller(P, period=float(HW.period))
+
+
+def test_rest_integral_law_rejects_a_bias_and_is_momentum_until_it_is_calm():
+    """The default bias-robust law of the sweep and the figure: with a +-2 deg bias the
+    perfect-model loop ends on target (the momentum controller: degrees off); with zero bias
+    and no model error it is the momentum controller sample for sample until its first calm
+    sample after ``t_on``, and then stays within 1e-4 rad of it (3.2e-5 rad measured: the
+    calibration reads 0, and the integral phase starts while the knee still moves slowly
+    towards its command, where the two laws' responses differ a little); with a wrong model (the controller row of
+    Table 3.1 on the simulator's plant) it removes >= 90 % of the momentum law's offset."""
+    q2d = -0.6
+    target = np.array([float(b2d.balanced_q1(P, q2d)), q2d])
+    for bias_deg in (2.0, -2.0):
+        run = _sampled(LATE, -0.2, q2d, np.radians(bias_deg))
+        assert np.max(np.abs(np.degrees(np.asarray(run.traj.ys.q[-1]) - target))) < 1e-3
+        m = _sampled(MOMENTUM, -0.2, q2d, np.radians(bias_deg))
+        assert np.max(np.abs(np.degrees(np.asarray(m.traj.ys.q[-1]) - target))) > 3.0
+    a = _sampled(LATE, -0.3, 0.0, 0.0)
+    m = _sampled(MOMENTUM, -0.3, 0.0, 0.0)
+    qa, qm, ts = np.asarray(a.traj.ys.q), np.asarray(m.traj.ys.q), np.asarray(a.traj.ts)
+    np.testing.assert_allclose(qa[ts < LATE.t_on], qm[ts < LATE.t_on], rtol=0, atol=1e-12)
+    assert np.max(np.abs(qa - qm)) < 1e-4
+    model = b2d.load_params("balancer2d", "controller")
+    cmd = commands.constant(0.0)
+    out = {}
+    for name, ctrl in (("late", br.rest_integral_controller(model, period=float(HW.period))),
+                       ("momentum", mc.momentum_controller(model, 7.0))):
+        x0 = hwm.rest_state(P, HW, CHAIN, jnp.stack([b2d.balanced_q1(P, -0.5), -0.5]))
+        c0 = hwm.controller_init(HW, CHAIN, x0, ctrl, cmd)
+        run = hwm.hardware_rollout(P, HW, CHAIN, hwm.sampled_controller(ctrl, model, HW, CHAIN,
+                                                                        cmd), x0, c0,
+                                   n_substeps=1, n_periods=5000, save_every=10)
+        out[name] = abs(np.degrees(float(run.traj.ys.q[-1, 1])))
+    assert out["momentum"] > 0.3 and out["late"] < 0.1 * out["momentum"]
+
+
+def test_rest_integral_law_switches_bumplessly_and_falls_back_on_fast_motion():
+    """``memory_rate``: no start before ``t_on`` or while a rate is at least ``w_rest``; at the
+    start the jump of xi makes the integral law's torque the momentum law's (to 1e-12 N m); in
+    the integral phase a rate above ``w_lim`` ends it for good; the fallback phase never
+    restarts. The integral phase's linearised loop has the roots (s + 7)^4 (s + 3)."""
+    T = LATE.period
+    cmd = commands.Command(jnp.asarray(-0.4), jnp.asarray(0.0))
+    q = jnp.array([float(b2d.balanced_q1(P, -0.35)) + 0.01, -0.35])
+    calm = jnp.array([0.5 * LATE.w_rest, -0.5 * LATE.w_rest])
+    st = br.RestIntegralState(q=q, dq=calm, xi=jnp.asarray(0.0), b=jnp.asarray(0.0),
+                              mode=jnp.asarray(0.0))
+    dxi, _, dmode = LATE.memory_rate(0.5 * LATE.t_on, st, cmd)
+    assert float(dxi) == 0.0 and float(dmode) == 0.0
+    moving = st._replace(dq=jnp.array([LATE.w_rest, 0.0]))
+    assert float(LATE.memory_rate(2 * LATE.t_on, moving, cmd)[2]) == 0.0
+    dxi, _, dmode = LATE.memory_rate(2 * LATE.t_on, st, cmd)
+    assert float(dmode) * T == 1.0
+    after = st._replace(xi=st.xi + T * dxi, mode=jnp.asarray(1.0))
+    np.testing.assert_allclose(float(LATE(0.0, after, cmd)), float(LATE(0.0, st, cmd)),
+                               rtol=0, atol=1e-12)
+    assert float(LATE.memory_rate(0.0, after, cmd)[0]) == pytest.approx(-0.4 + 0.35, rel=1e-12)
+    fast = after._replace(dq=jnp.array([0.0, 1.01 * LATE.w_lim]))
+    assert float(LATE.memory_rate(0.0, fast, cmd)[2]) * T == 1.0
+    done = st._replace(mode=jnp.asarray(2.0))
+    dxi, _, dmode = LATE.memory_rate(10.0, done, cmd)
+    assert float(dxi) == 0.0 and float(dmode) == 0.0
+    np.testing.assert_allclose(float(LATE(0.0, done, cmd)), float(LATE(0.0, st, cmd)))
+    J, _ = _jacobian(LATE.integral, 0.0)
+    # compare coefficients: a fourfold root splits by (rounding)^(1/4) when computed
+    np.testing.assert_allclose(np.real(np.poly(np.linalg.eigvals(J))),
+                               np.poly([-7.0] * 4 + [-3.0]), rtol=1e-8)
+    with pytest.raises(ValueError, match="w_lim"):
+        br.rest_integral_controller(P, w_rest=0.5, w_lim=0.4)
+    with pytest.raises(ValueError, match="pole 2 is not in the open left half plane"):
+        br.rest_integral_controller(P, integral_pole=-2.0)
+
+
+def test_rest_integral_law_falls_back_where_its_integral_loop_is_unstable():
+    """A draw of the sweep's distribution (training seed 1, draw 22: every parameter off by up
+    to 10 %, bias and start drawn) whose integral loop diverges when the fallback is disabled
+    (``w_lim`` out of reach): with the default ``w_lim`` the law falls back to the momentum law
+    and ends balanced, at the calibrated momentum law's rest."""
+    from jaxbal import robustness as rb
+
+    cfg = rb.load_sweep("configs/sweep_robustness.toml")
+    plants, bias, q2_0 = rb.draw(jax.random.PRNGKey(1), 23, P, cfg)
+    pick = lambda a: a[22]  # noqa: E731
+    plant = jax.tree_util.tree_map(pick, plants)
+    hw = hwm.load_hardware(cfg.hardware)[0]
+    laws = [LATE, br.rest_integral_controller(P, w_lim=1e6, period=float(HW.period)),
+            br.rest_integral_controller(P, t_on=1e6, period=float(HW.period))]
+    res = jax.jit(lambda p, b, q2: rb._one(p, b, q2, hw=hw, chain=rb._chain(cfg), model=P,
+                                           cfg=cfg, balances=laws))(plant, bias[22], q2_0[22])
+    ok = np.asarray(res["success"], bool)
+    assert ok[0] and not ok[1] and ok[2]
+    np.testing.assert_allclose(np.asarray(res["q2_err_deg"])[0], np.asarray(res["q2_err_deg"])[2],
+                               atol=0.1)

@@ -99,6 +99,12 @@ Re-commanding at rest
     such step when a rest detector on the readings (observer rates and the command's rate below
     a threshold for a window) says the robot is still, with a gain ``k <= 1`` on the step, a
     least spacing between steps and a deadline after the start.
+
+Momentum through the transient, the integral at rest
+    :class:`RestIntegralController` runs the calibrated momentum law until the readings are
+    calm, then the integral law (bumpless), and the momentum law for good if that integral
+    loop then moves faster than a threshold. It is the law of the robustness sweep's
+    ``bias_robust`` column and of ``experiments.ch3_hardware``'s ``bias_robust`` figure.
 """
 
 from __future__ import annotations
@@ -138,6 +144,9 @@ __all__ = [
     "RestDetectState",
     "RestDetectController",
     "rest_detect_controller",
+    "RestIntegralState",
+    "RestIntegralController",
+    "rest_integral_controller",
 ]
 
 
@@ -713,3 +722,119 @@ def rest_detect_controller(p: b2d.Params, w_rest=0.1, window=0.1, spacing=0.4,
     return RestDetectController(p, w_rest, window, spacing, max_updates, gain, deadline, pole,
                                 tracking,
                                 calibrate, period)
+
+
+class RestIntegralState(NamedTuple):
+    """The readings extended by :class:`RestIntegralController`'s memory: the integral ``xi``
+    (rad s), the calibrated bias ``b`` (rad) and the phase ``mode`` (0 momentum, 1 integral,
+    2 momentum for good)."""
+
+    q: jax.Array
+    dq: jax.Array
+    xi: jax.Array
+    b: jax.Array
+    mode: jax.Array = 0.0
+
+
+class RestIntegralController:
+    r"""The calibrated momentum law through the transient, the integral law from the first
+    calm instant on, and the momentum law for good if that integral loop moves too fast.
+
+    A sampled law, for the hardware loop of :mod:`jaxbal.hardware`. With the observer's joint
+    rates ``w = (w1, w2)`` and ``|w| = max(|w1|, |w2|)``:
+
+        mode 0 (start):    tau = (3.12) at (q1_hat - b, q2_hat), b calibrated at rest (3.10);
+        0 -> 1 at the first sample with t >= t_on and |w| < w_rest,
+                           xi set there so that the torque does not jump (bumpless);
+        mode 1:            tau = the integral law of :class:`BiasRobustController`,
+                           (s + pole)^4 (s + integral_pole), xi' = q2d - q2_hat;
+        1 -> 2 at the first sample with |w| > w_lim;
+        mode 2:            tau = (3.12) at the calibrated reading, as in mode 0.
+
+    Why the phases. The integral law removes the offset that a bias or a model error leaves
+    (module docstring: at rest ``xi' = 0`` forces ``q2 = q2d`` and ``X = 0`` puts q1 on the
+    plant's balanced angle). Its gains, though, are those of a fifth-order pole placement, and
+    with the plant's parameters off by 10 % its linearised loop at the upright is unstable
+    more often than the momentum controller's (``docs/hardware.md``: 72 % against 95 % stable
+    for (s + 7)^5). Most of those failures start in the large transient from a crouch. Here
+    the momentum controller carries the robot through the transient. The integral loop starts
+    near rest, where the offset to remove is what the calibration left. If it is unstable for
+    this plant, an oscillation grows from that rest and the joint rates pass ``w_lim``, which
+    the correction of the offset alone does not reach. The law then falls back to the momentum
+    controller, stable for the plant, and ends with the calibrated momentum law's offset.
+
+    Stability. Each phase is a loop analysed in this module: mode 0 and mode 2 are (3.13) with
+    the poles ``(s + pole)^4`` for the model, mode 1 the fifth-order loop with the roots
+    ``(s + pole)^4 (s + integral_pole)`` (:func:`pole_placement`; the command's zero at
+    ``-integral_pole``). There are at most two switches, so the switched loop ends as the loop of
+    its last phase, and its asymptotic behaviour is that loop's. At the 0 -> 1 switch
+    ``xi = (tau_momentum - tau_integral(xi = 0)) / ki``. The defaults (``t_on = 0.6 s``,
+    ``w_rest = 0.3 rad/s``, ``w_lim = 0.5 rad/s``, integral pole ``3``) were chosen on training
+    draws of the robustness sweep's distribution (``docs/hardware.md``). The mode jumps advance
+    by forward Euler over one ``period`` (:func:`jaxbal.hardware.sampled_controller`), as the
+    jumps of :class:`RestDetectController` do.
+    """
+
+    def __init__(self, p: b2d.Params, t_on=0.6, w_rest=0.3, w_lim=0.5, pole=7.0,
+                 integral_pole=3.0, tracking: bool = True, calibrate: bool = True,
+                 period: float = 1e-3):
+        for name, v in (("t_on", t_on), ("w_rest", w_rest), ("w_lim", w_lim),
+                        ("period", period)):
+            if not (np.isfinite(float(v)) and float(v) > 0):
+                raise ValueError(f"{name} must be positive and finite, got {v}")
+        if not float(w_lim) > float(w_rest):
+            raise ValueError(f"w_lim ({w_lim}) must exceed w_rest ({w_rest}): otherwise the "
+                             "integral phase would end at the sample it starts")
+        self.p, self.calibrate, self.period = p, calibrate, float(period)
+        self.t_on, self.w_rest, self.w_lim = float(t_on), float(w_rest), float(w_lim)
+        # validates pole and integral_pole (the offending pole is named)
+        self.integral = BiasRobustController(p, pole, integral_pole, tracking, calibrate=False)
+        self.momentum = mc.momentum_controller(p, pole, tracking)
+
+    def _taus(self, t, state, command: Command):
+        b = jnp.asarray(state.b, dtype=state.q.dtype)
+        st = BiasRobustController._corrected(state, b)
+        tm = self.momentum(t, st, command)
+        ti = self.integral(t, IntegralState(q=st.q, dq=st.dq, xi=state.xi), command)
+        return tm, ti, st
+
+    def __call__(self, t, state, command: Command):
+        tm, ti, _ = self._taus(t, state, command)
+        return jnp.where(state.mode == 1.0, ti, tm)
+
+    def memory_rate(self, t, state, command: Command):
+        """``(xi', b', mode')`` of the class docstring (jumps as rates over one period)."""
+        dt, T = state.q.dtype, self.period
+        tm, _, st = self._taus(t, state, command)
+        w = jnp.abs(state.dq)
+        wmax = jnp.maximum(w[..., 0], w[..., 1])
+        start = (state.mode == 0.0) & (jnp.asarray(t) >= self.t_on) & (wmax < self.w_rest)
+        stop = (state.mode == 1.0) & (wmax > self.w_lim)
+        g = self.integral.gains(command)
+        t0 = torque(self.p, g, st, 0.0, self.integral._L_d(command))
+        xi_bumpless = (tm - t0) / g.ki
+        dxi = jnp.where(start, (xi_bumpless - state.xi) / T,
+                        jnp.where(state.mode == 1.0, command.q2d - state.q[..., 1], 0.0))
+        dmode = jnp.where(start | stop, 1.0 / T, 0.0)
+        return dxi.astype(dt), jnp.zeros_like(state.b), dmode.astype(dt)
+
+    def memory_init(self, t, state, command: Command):
+        """``(0, q1_hat - q1d(q2_hat), 0)``: calibration at rest (3.10), momentum phase."""
+        q = state.q
+        b = (q[..., 0] - b2d.balanced_q1(self.p, q[..., 1]) if self.calibrate
+             else jnp.zeros_like(q[..., 0]))
+        z = jnp.zeros_like(b)
+        return z, b, z
+
+    @staticmethod
+    def extend(state, mem) -> RestIntegralState:
+        return RestIntegralState(q=state.q, dq=state.dq, xi=mem[0], b=mem[1], mode=mem[2])
+
+
+def rest_integral_controller(p: b2d.Params, t_on=0.6, w_rest=0.3, w_lim=0.5, pole=7.0,
+                             integral_pole=3.0, tracking: bool = True, calibrate: bool = True,
+                             period: float = 1e-3) -> RestIntegralController:
+    """:class:`RestIntegralController` with model ``p`` (factory): the law of the robustness
+    sweep's ``bias_robust`` column and of ``experiments.ch3_hardware``'s ``bias_robust``."""
+    return RestIntegralController(p, t_on, w_rest, w_lim, pole, integral_pole, tracking,
+                                  calibrate, period)

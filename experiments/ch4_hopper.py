@@ -5,7 +5,9 @@ Figures: fig4.2 — the tracking law (4.9) following ``L^d = rho cos(wt)``,
 the compliant ground (4.7)–(4.8); fig4.3–fig4.8 and ``hop.gif`` — a whole hop of 0.5 m
 (launch, flight, landing, rebalancing); ``hop.json`` — the numbers of the hop with the thesis's
 launch state, and of the hop with the launch state found by the gradient search
-(:mod:`jaxbal.optimise.launch`), which the figures show.
+(:mod:`jaxbal.optimise.launch`), which the figures show; ``hop_sequence`` — three hops with
+the thesis's launch state chained by :func:`jaxbal.multihop.simulate_hops`, each launched from
+the capture band after the landing before it.
 Run: ``python -m experiments.ch4_hopper --out DIR [--only IDS]``.
 """
 
@@ -35,7 +37,7 @@ from jaxbal.io import write_result  # noqa: E402
 from jaxbal.robots import hopper2d as hop  # noqa: E402
 
 CHAPTER = "Chapter 4: planar hopper"
-IDS = ["fig4.2", "hop"]
+IDS = ["fig4.2", "hop", "hop_sequence"]
 RHO, OMEGA, POLE, T_FINAL = np.pi / 2, np.pi, 7.0, 6.0
 
 
@@ -485,6 +487,64 @@ def _animate(out, body, t, q, fy, fx, fps=25):
     plt.close(fig)
 
 
+def hop_sequence(out, n_hops=3):
+    """Three thesis hops in a row (jaxbal.multihop): foot and CoM path, joint angles."""
+    from jaxbal import hopsim
+    from jaxbal import multihop as mh
+
+    P, _ = hop.load_params()
+    s = hopsim.default_settings()
+    band = mh.CaptureBand()
+    r = jax.jit(lambda q: mh.simulate_hops(P, q, band=band))(mh.stack_settings([s] * n_hops))
+    if not bool(np.all(np.asarray(r.launched))):
+        print(f"  hop_sequence: only {int(np.sum(np.asarray(r.launched)))} of {n_hops} hops "
+              "launched (the robot did not enter the capture band)", file=sys.stderr)
+    t_hop = np.asarray(r.t_hop)
+    offset = np.concatenate([[0.0], np.cumsum(t_hop)[:-1]])
+    t_all, q_all, com_all = [], [], []
+    for k in range(n_hops):
+        ts = np.asarray(r.ts[k])
+        keep = ts <= t_hop[k] + 1e-9 if k < n_hops - 1 else np.ones_like(ts, bool)
+        q = np.asarray(r.ys.q[k])[keep]
+        t_all.append(ts[keep] + offset[k])
+        q_all.append(q)
+        com_all.append(np.asarray(hop.com(P.body, jnp.asarray(q))))
+    t, q, com = np.concatenate(t_all), np.concatenate(q_all), np.concatenate(com_all)
+    fig, axs = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    axs[0].plot(t, q[:, 0], label="foot x")
+    axs[0].plot(t, com[:, 0], label="CoM x")
+    axs[0].plot(t, com[:, 1], label="CoM height")
+    axs[1].plot(t, np.degrees(q[:, 2] - np.pi / 2), label="q1 - 90 deg")
+    axs[1].plot(t, np.degrees(q[:, 3]), label="q2")
+    for a in axs:
+        for t0 in offset[1:]:
+            a.axvline(t0, color="k", ls=":", lw=0.8)
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    axs[0].set_ylabel("m")
+    axs[1].set_ylabel("deg")
+    axs[1].set_xlabel("time (s); dotted: next launch (capture band entered)")
+    axs[0].set_title(f"{n_hops} hops with the thesis's launch state, each launched from the "
+                     "capture band", fontsize=10)
+    summ = {k: np.asarray(v) for k, v in r.summary.items()}
+    m = {"n_hops": n_hops, "hop_lengths_m": summ["hop_length_m"].tolist(),
+         "hop_times_s": t_hop.tolist(), "total_time_s": float(r.total_time_s),
+         "final_x_m": float(r.final.q[0]), "all_captured": bool(np.all(np.asarray(r.captured))),
+         "rebalanced": bool(summ["rebalanced"][-1]),
+         "max_hop_length_spread_mm": float(np.ptp(summ["hop_length_m"]) * 1e3)}
+    notes = ("jaxbal.multihop.simulate_hops: each hop is jaxbal.hopsim.simulate_hop (config "
+             "step, launch 1.6 s, 3 s after it) from the state at which the robot entered the "
+             f"capture band after the landing before it (|q1 - pi/2|, |q2| <= {band.angle} rad, "
+             f"joint rates <= {band.rate} rad/s, foot rates <= {band.foot_rate} m/s, at least "
+             f"{band.settle} s after the touch-down). A hop's time runs from its start to that "
+             "entry; the last hop's run is shown whole.")
+    write_result(out, "hop_sequence", "Hops in a row, each from the capture band", fig=fig,
+                 data={"t": t, "q": q, "com": com}, metrics=m, chapter=CHAPTER, notes=notes,
+                 config={"eta_d": list(hopsim.THESIS_ETA), "hop_length": 0.5,
+                         "band": band._asdict(), "t_after": 3.0})
+    return m
+
+
 def main(argv=None) -> int:
     args, ids = figure_args(__doc__, IDS, argv)
     for fid in ids:
@@ -493,6 +553,8 @@ def main(argv=None) -> int:
             fig4_2(args.out)
         elif fid == "hop":
             hop_figures(args.out)
+        elif fid == "hop_sequence":
+            hop_sequence(args.out)
         print(f"  {fid}: {time.perf_counter() - t0:.1f} s", flush=True)
     return 0
 

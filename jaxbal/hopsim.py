@@ -10,7 +10,6 @@ parameters.
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import NamedTuple
 
@@ -23,7 +22,7 @@ from jaxbal.robots import balancer2d as b2d
 from jaxbal.robots import hopper2d as hop
 from jaxbal.sim import simulate_balancer2d
 
-__all__ = ["HopRun", "launch_reference", "simulate_hop", "continue_hop", "hop_summary",
+__all__ = ["HopRun", "Latch", "launch_reference", "simulate_hop", "continue_hop", "hop_summary",
            "landing_capture_error", "default_settings"]
 
 THESIS_ETA = (2.04, -1.45, -4.4, 7.5)
@@ -67,10 +66,21 @@ def launch_reference(body: b2d.Params, eta_d, *, pole=5.0, t_balance=3.0, period
                               found_upright=found)
 
 
+class Latch(NamedTuple):
+    """The first sampling instant at which a run's ``latch`` condition held: whether there was
+    one (``found``), its time ``t`` (s, from the hop's start) and the plant state ``x`` there
+    (the start state where none was found)."""
+
+    found: jax.Array
+    t: jax.Array
+    x: hop.HopperState
+
+
 class HopRun(NamedTuple):
     traj: Trajectory
     ref: hc.LaunchReference
     settings: hc.HopSettings
+    latch: Latch | None = None
 
 
 def default_settings(eta_d=THESIS_ETA, hop_length=0.5, pole_track=20.0, pole_balance=5.0,
@@ -128,7 +138,8 @@ def _step_defaults(h, period, launch_duration="config"):
 def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=None, period=None,
                  t_after=2.0, t_balance=None, save_every=1, checkpoint=True,
                  max_launch=3.0, feedforward=True, save_controller=False,
-                 launch_duration="config", from_launch_state=False) -> HopRun:
+                 launch_duration="config", from_launch_state=False, start=None,
+                 latch=None) -> HopRun:
     """Simulate one hop: launch (reference duration), then ``t_after`` seconds of flight+balance.
 
     ``h`` (plant RK4 substep), ``period`` (controller) and ``launch_duration`` default to the
@@ -148,8 +159,23 @@ def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=None, 
     over at t = 0. This is the hop an ideal launch would give, which separates what the launch
     state implies from how well the launch tracking reaches it. (The launch reference is still
     built, and unused, so that both variants share one code path.)
+
+    ``start``: the plant state (:class:`jaxbal.robots.hopper2d.HopperState`) at the start of the
+    launch, for a hop that follows another (:mod:`jaxbal.multihop`); default the robot upright
+    at rest at its static penetration with the foot at x = 0. The launch law and the hop's
+    bookkeeping are relative to the start (the foot path of (4.11) starts at the lift-off foot
+    position), so a start shifted along the ground gives the same hop, shifted.
+
+    ``latch``: ``latch(t, x, c) -> bool`` on the sampling instants (``c`` the controller state,
+    a :class:`jaxbal.control.hopping.HopPhase`); the run's :class:`Latch` records the first
+    instant at which it holds and the state there (``run.latch``; None without ``latch``).
     """
     h, period, launch_duration = _step_defaults(h, period, launch_duration)
+    if start is not None and from_launch_state:
+        raise ValueError("pass either start (the launch's start state) or from_launch_state "
+                         "(no launch), not both")
+    if start is not None and not isinstance(start, hop.HopperState):
+        raise ValueError(f"start must be a hopper2d.HopperState, got {type(start).__name__}")
     n_sub = int(round(period / h))
     if launch_duration is not None and not 0 < launch_duration <= max_launch:
         raise ValueError(f"launch_duration = {launch_duration} s must lie in (0, max_launch = "
@@ -166,34 +192,62 @@ def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=None, 
     # start: the reference's first configuration is near upright; the robot starts exactly
     # upright, at rest, standing at its static penetration
     x0 = hop.stance_state(params, jnp.array([jnp.pi / 2, 0.0]))
+    if start is not None:
+        x0 = jax.tree_util.tree_map(lambda a, b: jnp.asarray(b, a.dtype), x0, start)
     if from_launch_state:
         ref = ref._replace(k_cut=jnp.zeros_like(ref.k_cut))
         x0 = hop.stance_state(params, settings.eta_d[:2], settings.eta_d[2:], settled=False)
     n_periods = int(round((max_launch + t_after) / period))
     plant = lambda t, x, u, a: hop.dynamics(params, x, u)  # noqa: E731
-    run = functools.partial(sampled_rollout, plant, period=period, n_substeps=n_sub,
-                            save_every=save_every, checkpoint=checkpoint, bound=1e4,
-                            save_controller=save_controller)
+    latch0 = None if latch is None else Latch(found=jnp.array(False),
+                                              t=jnp.full((), jnp.nan, x0.q.dtype), x=x0)
+
+    def watched(ctrl):
+        # the controller state carries the latch: (c, Latch), updated at every instant
+        if latch is None:
+            return ctrl
+
+        def f(t, x, cl, args):
+            c, lt = cl
+            first = ~lt.found & latch(t, x, c)
+            lt = Latch(found=lt.found | first, t=jnp.where(first, t, lt.t),
+                       x=jax.tree_util.tree_map(lambda a, b: jnp.where(first, a, b), x, lt.x))
+            u, c = ctrl(t, x, c, args)
+            return u, (c, lt)
+
+        return f
+
+    def rollout(ctrl, x, c, **kw):
+        lt0 = kw.pop("latch0")
+        c = c if latch is None else (c, lt0)
+        tr = sampled_rollout(plant, watched(ctrl), x, c, period=period, n_substeps=n_sub,
+                             save_every=save_every, checkpoint=checkpoint, bound=1e4,
+                             save_controller=save_controller, **kw)
+        if latch is None:
+            return tr, None
+        cs = None if tr.cs is None else tr.cs[0]
+        return tr._replace(c_final=tr.c_final[0], cs=cs), tr.c_final[1]
+
     # with a fixed launch duration the planned lift-off is the known instant k_launch: the
     # ticks before it run the launch-only controller, the rest the controller without the
     # launch law (the same hop, with less work per tick), as two scans
     k_launch = (0 if from_launch_state or launch_duration is None
                 else min(int(round(launch_duration / period)), n_ref_max))
     if 0 < k_launch < n_periods and k_launch % save_every == 0:
-        first = run(hc.hop_controller(params, settings, ref, feedforward=feedforward,
-                                      stage="launch"), x0, hc.initial_phase(),
-                    n_periods=k_launch)
+        first, lt = rollout(hc.hop_controller(params, settings, ref, feedforward=feedforward,
+                                              stage="launch"), x0, hc.initial_phase(),
+                            n_periods=k_launch, latch0=latch0)
         x_k = jax.tree_util.tree_map(lambda a: a[-1], first.ys)
         c_k = hc.liftoff_switch(params, settings, ref, k_launch * jnp.asarray(period), x_k,
                                 first.c_final)
-        rest = run(hc.hop_controller(params, settings, ref, feedforward=feedforward,
-                                     stage="after"), x_k, c_k,
-                   n_periods=n_periods - k_launch, first_period=k_launch)
+        rest, lt = rollout(hc.hop_controller(params, settings, ref, feedforward=feedforward,
+                                             stage="after"), x_k, c_k,
+                           n_periods=n_periods - k_launch, first_period=k_launch, latch0=lt)
         traj = _join(first, rest)
     else:
-        traj = run(hc.hop_controller(params, settings, ref, feedforward=feedforward), x0,
-                   hc.initial_phase(), n_periods=n_periods)
-    return HopRun(traj=traj, ref=ref, settings=settings)
+        traj, lt = rollout(hc.hop_controller(params, settings, ref, feedforward=feedforward), x0,
+                           hc.initial_phase(), n_periods=n_periods, latch0=latch0)
+    return HopRun(traj=traj, ref=ref, settings=settings, latch=lt)
 
 
 def _join(first: Trajectory, rest: Trajectory) -> Trajectory:

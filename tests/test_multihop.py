@@ -131,3 +131,59 @@ def test_warm_start_reproduces_the_table_rows():
     e, _ = mh.warm_start(0.45)
     np.testing.assert_allclose(e, 0.5 * (np.asarray(mh.LAUNCH_TABLE[1][1])
                                          + np.asarray(mh.LAUNCH_TABLE[2][1])), rtol=1e-12)
+
+
+def test_targets_that_cannot_be_planned_are_refused_with_why():
+    for x, why in ((-0.5, "behind the robot"), (0.0, "behind the robot"), ("two", "not a number"),
+                   (float("nan"), "not a finite number"), (20.5, "beyond 20 m")):
+        with pytest.raises(ValueError, match=why):
+            mh.check_target(x)
+    assert mh.check_target("2.5") == 2.5
+    d = [(1, 0.43), (4, 0.74)]
+    with pytest.raises(ValueError, match="within 5 cm"):
+        mh.choose_hops(d, 0.2)
+    with pytest.raises(ValueError, match="no launch state"):
+        mh.choose_hops([], 1.0)
+
+
+def test_choose_hops_takes_the_fewest_hops_then_the_smallest_error():
+    """Fewest hops whose displacements come within the slack, then the smallest error among
+    them, longest first; checked against a brute-force enumeration (and a target no
+    combination reaches is refused)."""
+    import itertools
+
+    d = [(0, 0.3438), (1, 0.4323), (2, 0.5250), (4, 0.7386)]
+    disp = dict(d)
+    for x in np.linspace(0.35, 4.0, 40):
+        try:
+            rows = mh.choose_hops(d, float(x))
+        except ValueError:        # a gap of the table (0.58-0.69 m): nothing within the slack
+            assert all(abs(sum(disp[r] for r in c) - x) > 0.05 for n in range(1, 7)
+                       for c in itertools.combinations_with_replacement(disp, n))
+            continue
+        for n in range(1, len(rows)):
+            assert all(abs(sum(disp[r] for r in c) - x) > 0.05
+                       for c in itertools.combinations_with_replacement(disp, n))
+        err = abs(sum(disp[r] for r in rows) - x)
+        assert err <= 0.05
+        best = min(abs(sum(disp[r] for r in c) - x)
+                   for c in itertools.combinations_with_replacement(disp, len(rows)))
+        assert err == pytest.approx(best, abs=1e-12)
+        assert [disp[r] for r in rows] == sorted((disp[r] for r in rows), reverse=True)
+
+
+@pytest.mark.slow
+def test_hop_to_two_metres_ends_at_rest_within_a_centimetre(tmp_path):
+    """``jaxbal hop-to --x 2.0 --out DIR``: at rest (rebalanced) within 1 cm of 2 m in at most
+    5 hops, every hop captured (0.25 mm in 3 hops measured)."""
+    import json
+
+    from jaxbal.cli import main
+
+    assert main(["hop-to", "--x", "2.0", "--out", str(tmp_path), "--quiet"]) == 0
+    rec = json.loads((tmp_path / "hop_to.json").read_text())
+    assert rec["rebalanced"] and rec["hops"] <= 5
+    assert abs(rec["final_x_m"] - 2.0) <= 0.01
+    assert all(h["captured"] for h in rec["per_hop"][:-1])
+    assert (tmp_path / "hop_to.png").stat().st_size > 0
+    assert (tmp_path / "hop_to.gif").stat().st_size > 0

@@ -18,7 +18,7 @@ from jaxbal._entry import install_start_handler, interrupted_at_start
 from jaxbal.config import ConfigError
 
 #: Verbs that run long enough to show progress bars and messages; each takes ``--quiet``.
-LONG_VERBS = ("sweep", "tune-swivel", "optimise-launch", "fit-restitution")
+LONG_VERBS = ("sweep", "tune-swivel", "optimise-launch", "fit-restitution", "hop-to")
 
 #: Verbs whose batches split over the processes of a multi-process run (jaxbal.parallel).
 DISTRIBUTED_VERBS = ("sweep", "tune-swivel", "optimise-launch")

@@ -1,4 +1,4 @@
-"""Hopper verbs: ``jaxbal optimise-launch``."""
+"""Hopper verbs: ``jaxbal optimise-launch`` and ``jaxbal hop-to``."""
 
 from __future__ import annotations
 
@@ -112,7 +112,129 @@ def _recheck(params, sim, eta, hop_length, pole) -> dict:
             "landing_capture_error_m": float(summ["landing_capture_error_m"])}
 
 
+def _hop_to(args) -> int:
+    import numpy as np
+
+    import jaxbal  # noqa: F401
+    from jaxbal import multihop as mh
+    from jaxbal.io import check_out_dir, dumps, staged_dir
+    from jaxbal.robots import hopper2d as hop
+
+    x = mh.check_target(args.x)            # one line naming the value, before any work
+    if args.out is not None:
+        check_out_dir(args.out)
+    params, _ = hop.load_params(args.config)
+    pl = mh.plan(params, x, tol=args.tol, progress=not args.quiet)
+    rec = {"target_x_m": pl.target_m, "final_x_m": pl.final_x_m, "error_m": pl.error_m,
+           "rebalanced": pl.rebalanced, "hops": len(pl.rows), "total_time_s": pl.total_time_s,
+           "met": pl.met, "tol_m": args.tol, "message": pl.message,
+           "per_hop": [{"table_row_m": row, "commanded_length_m": float(L),
+                        "launch_state": np.asarray(e).tolist(), "launch_pole": float(p),
+                        "hop_length_m": float(a), "time_s": float(t),
+                        "captured": bool(c), "landing_capture_error_m": float(xi),
+                        "contact_lost_in_launch_s": float(cl)}
+                       for row, L, e, p, a, t, c, xi, cl in zip(
+                           pl.rows, pl.hop_lengths, pl.etas, pl.poles, pl.achieved_lengths,
+                           pl.t_hop, pl.captured, pl.xi, pl.contact_lost_s, strict=True)],
+           "iterations": pl.iterations, "history": pl.history,
+           "capture_band": mh.CaptureBand()._asdict()}
+    if args.out is not None:
+        fig, gif = _sequence_figures(params, pl)
+        with staged_dir(args.out) as stage:   # hop_to.json, .png, .gif together or not at all
+            (stage / "hop_to.json").write_text(dumps(rec, indent=2))
+            fig.savefig(stage / "hop_to.png", dpi=120, bbox_inches="tight")
+            gif(stage / "hop_to.gif")
+    where = f" -> {args.out}" if args.out is not None else ""
+    if pl.met:
+        print(f"{pl.message}: final x {pl.final_x_m:.4f} m, {len(pl.rows)} hop(s), "
+              f"{pl.total_time_s:.2f} s{where}")
+        return 0
+    print(f"jaxbal hop-to: {pl.message}; best plan: {len(pl.rows)} hop(s) from the table rows "
+          f"{list(pl.rows)}, final x {pl.final_x_m:.4f} m, rebalanced {pl.rebalanced}{where}")
+    return 1
+
+
+def _sequence_figures(params, pl):
+    """The plan's CoM and foot path (figure) and a function writing the GIF of the sequence."""
+    import jax
+    import jax.numpy as jnp
+    import matplotlib
+    import numpy as np
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    from jaxbal import multihop as mh
+    from jaxbal.robots import hopper2d as hop
+
+    s = mh.sequence_settings(list(pl.etas), list(pl.hop_lengths), list(pl.poles))
+    r = jax.jit(lambda q: mh.simulate_hops(params, q))(s)
+    n = len(pl.rows)
+    t_hop = np.asarray(r.t_hop)
+    offset = np.concatenate([[0.0], np.cumsum(t_hop)[:-1]])
+    t_all, q_all = [], []
+    for k in range(n):
+        ts = np.asarray(r.ts[k])
+        keep = ts <= t_hop[k] + 1e-9 if k < n - 1 else np.ones_like(ts, bool)
+        t_all.append(ts[keep] + offset[k])
+        q_all.append(np.asarray(r.ys.q[k])[keep])
+    t, q = np.concatenate(t_all), np.concatenate(q_all)
+    com = np.asarray(hop.com(params.body, jnp.asarray(q)))
+    fig, axs = plt.subplots(2, 1, figsize=(9, 6))
+    axs[0].plot(com[:, 0], com[:, 1], label="CoM")
+    axs[0].plot(q[:, 0], np.maximum(q[:, 1], 0.0), label="foot")
+    axs[0].axvline(pl.target_m, color="k", ls="--", lw=0.8, label=f"target {pl.target_m:g} m")
+    axs[0].set_xlabel("x (m)")
+    axs[0].set_ylabel("height (m)")
+    axs[0].set_title(f"{n} hop(s) to {pl.target_m:g} m: final foot x {pl.final_x_m:.4f} m "
+                     f"({pl.error_m * 1e3:+.2f} mm), {pl.total_time_s:.2f} s", fontsize=10)
+    axs[1].plot(t, q[:, 0], label="foot x")
+    axs[1].plot(t, com[:, 0], label="CoM x")
+    for t0 in offset[1:]:
+        axs[1].axvline(t0, color="k", ls=":", lw=0.8)
+    axs[1].set_xlabel("time (s); dotted: next launch (capture band entered)")
+    axs[1].set_ylabel("x (m)")
+    for a in axs:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    body = params.body
+
+    def gif(path, fps=20):
+        idx = np.arange(0, len(t), max(1, int(round(1.0 / (fps * np.median(np.diff(t)))))))
+        g, ax = plt.subplots(figsize=(8, 2.8))
+        ax.set_xlim(-0.4, pl.target_m + 0.6)
+        ax.set_ylim(-0.05, 1.3)
+        ax.set_aspect("equal")
+        ax.axhline(0, color="k", lw=1)
+        ax.axvline(pl.target_m, color="k", ls="--", lw=0.8)
+        (leg,) = ax.plot([], [], "o-", lw=3, color="C0")
+        txt = ax.text(0.02, 0.88, "", transform=ax.transAxes)
+
+        def draw(k):
+            x, y, q1, q2 = q[idx[k]]
+            knee = (x + body.l1 * np.cos(q1), y + body.l1 * np.sin(q1))
+            head = (knee[0] + body.l2 * np.cos(q1 + q2), knee[1] + body.l2 * np.sin(q1 + q2))
+            leg.set_data([x, knee[0], head[0]], [y, knee[1], head[1]])
+            txt.set_text(f"t = {t[idx[k]]:.2f} s")
+            return leg, txt
+
+        FuncAnimation(g, draw, frames=len(idx), blit=True).save(path, writer=PillowWriter(fps=fps))
+        plt.close(g)
+
+    return fig, gif
+
+
 def register(sub) -> None:
+    p = sub.add_parser("hop-to",
+                       help="plan and simulate hops from rest at x = 0 to rest at a target")
+    p.add_argument("--x", required=True, help="target foot position, m (0 < x <= 20)")
+    p.add_argument("--out", default=None, help="output folder (hop_to.json, .png, .gif)")
+    p.add_argument("--tol", type=positive_float, default=1e-3,
+                   help="tolerance on the final position, m (1 mm)")
+    p.add_argument("--config", default="hopper2d", help="hopper parameter file")
+    p.set_defaults(func=_hop_to)
     p = sub.add_parser("optimise-launch",
                        help="find a launch state for a given hop length by gradient descent")
     p.add_argument("--hop-length", type=positive_float, required=True, help="target hop length, m")

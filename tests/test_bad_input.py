@@ -202,6 +202,15 @@ CASES = [
     ("charpoly", "charpoly --robot wheelfoot --q2d 0 --radius -1", "--radius"),
     ("charpoly", "charpoly --robot wheelfoot --q2d 0", "--radius"),
     ("charpoly", "charpoly --robot hopper --q2d 0", "--robot"),
+    # hop-to
+    *[("hop-to", f"hop-to --x 2.0 {a}", w) for a, w in OUT_CASES],
+    ("hop-to", "hop-to --x -1 --out {out}", "behind the robot"),
+    ("hop-to", "hop-to --x 0 --out {out}", "behind the robot"),
+    ("hop-to", "hop-to --x two --out {out}", "not a number"),
+    ("hop-to", "hop-to --x nan --out {out}", "not a finite number"),
+    ("hop-to", "hop-to --x 25 --out {out}", "beyond 20 m"),
+    ("hop-to", "hop-to --x 2.0 --out {out} --tol 0", "--tol"),
+    ("hop-to", "hop-to --x 2.0 --out {out} --config {in}/folder", "folder"),
     # optimise-launch
     *[("optimise-launch", f"optimise-launch --hop-length 0.4 --rounds 1 {a}", w)
       for a, w in OUT_CASES],

@@ -501,15 +501,8 @@ def hop_sequence(out, n_hops=3):
               "launched (the robot did not enter the capture band)", file=sys.stderr)
     t_hop = np.asarray(r.t_hop)
     offset = np.concatenate([[0.0], np.cumsum(t_hop)[:-1]])
-    t_all, q_all, com_all = [], [], []
-    for k in range(n_hops):
-        ts = np.asarray(r.ts[k])
-        keep = ts <= t_hop[k] + 1e-9 if k < n_hops - 1 else np.ones_like(ts, bool)
-        q = np.asarray(r.ys.q[k])[keep]
-        t_all.append(ts[keep] + offset[k])
-        q_all.append(q)
-        com_all.append(np.asarray(hop.com(P.body, jnp.asarray(q))))
-    t, q, com = np.concatenate(t_all), np.concatenate(q_all), np.concatenate(com_all)
+    t, q = r.samples()
+    com = np.asarray(hop.com(P.body, jnp.asarray(q)))
     fig, axs = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     axs[0].plot(t, q[:, 0], label="foot x")
     axs[0].plot(t, com[:, 0], label="CoM x")

@@ -217,9 +217,8 @@ def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=None, 
 
         return f
 
-    def rollout(ctrl, x, c, **kw):
-        lt0 = kw.pop("latch0")
-        c = c if latch is None else (c, lt0)
+    def rollout(ctrl, x, c, latch0, **kw):
+        c = c if latch is None else (c, latch0)
         tr = sampled_rollout(plant, watched(ctrl), x, c, period=period, n_substeps=n_sub,
                              save_every=save_every, checkpoint=checkpoint, bound=1e4,
                              save_controller=save_controller, **kw)
@@ -235,18 +234,18 @@ def simulate_hop(params: hop.HopperParams, settings: hc.HopSettings, *, h=None, 
                 else min(int(round(launch_duration / period)), n_ref_max))
     if 0 < k_launch < n_periods and k_launch % save_every == 0:
         first, lt = rollout(hc.hop_controller(params, settings, ref, feedforward=feedforward,
-                                              stage="launch"), x0, hc.initial_phase(),
-                            n_periods=k_launch, latch0=latch0)
+                                              stage="launch"), x0, hc.initial_phase(), latch0,
+                            n_periods=k_launch)
         x_k = jax.tree_util.tree_map(lambda a: a[-1], first.ys)
         c_k = hc.liftoff_switch(params, settings, ref, k_launch * jnp.asarray(period), x_k,
                                 first.c_final)
         rest, lt = rollout(hc.hop_controller(params, settings, ref, feedforward=feedforward,
-                                             stage="after"), x_k, c_k,
-                           n_periods=n_periods - k_launch, first_period=k_launch, latch0=lt)
+                                             stage="after"), x_k, c_k, lt,
+                           n_periods=n_periods - k_launch, first_period=k_launch)
         traj = _join(first, rest)
     else:
         traj, lt = rollout(hc.hop_controller(params, settings, ref, feedforward=feedforward), x0,
-                           hc.initial_phase(), n_periods=n_periods, latch0=latch0)
+                           hc.initial_phase(), latch0, n_periods=n_periods)
     return HopRun(traj=traj, ref=ref, settings=settings, latch=lt)
 
 

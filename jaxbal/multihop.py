@@ -85,6 +85,22 @@ class SequenceRun(NamedTuple):
         """Sum of the launched hops' times (s)."""
         return jnp.sum(jnp.where(self.launched, self.t_hop, 0.0))
 
+    def samples(self):
+        """The sequence's saved samples as one run (NumPy): ``(t, q)`` with ``t`` from the first
+        launch's start; each hop's samples up to its band entry, the last hop's whole run."""
+        import numpy as np
+
+        t_hop = np.asarray(self.t_hop)
+        n = t_hop.shape[0]
+        offset = np.concatenate([[0.0], np.cumsum(t_hop)[:-1]])
+        ts, qs = [], []
+        for k in range(n):
+            tk = np.asarray(self.ts[k])
+            keep = tk <= t_hop[k] + 1e-9 if k < n - 1 else np.ones_like(tk, bool)
+            ts.append(tk[keep] + offset[k])
+            qs.append(np.asarray(self.ys.q[k])[keep])
+        return np.concatenate(ts), np.concatenate(qs)
+
 
 def stack_settings(settings) -> hc.HopSettings:
     """One :class:`HopSettings` with a leading hop axis from a sequence of them."""

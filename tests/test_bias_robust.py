@@ -215,6 +215,17 @@ def test_designed_share_holds_on_plants_the_design_never_saw():
     np.testing.assert_allclose(np.sort_complex(ev), np.sort_complex(poles), atol=1e-6)
 
 
+def _wrong_model_knee_offset(ctrl, model):
+    """|q2| (deg) after 5 s of ``ctrl`` on ``model`` (the controller row of Table 3.1) driving
+    the simulator's plant in the 1 kHz loop from the balanced crouch q2 = -0.5 to upright."""
+    cmd = commands.constant(0.0)
+    x0 = hwm.rest_state(P, HW, CHAIN, jnp.stack([b2d.balanced_q1(P, -0.5), -0.5]))
+    c0 = hwm.controller_init(HW, CHAIN, x0, ctrl, cmd)
+    run = hwm.hardware_rollout(P, HW, CHAIN, hwm.sampled_controller(ctrl, model, HW, CHAIN, cmd),
+                               x0, c0, n_substeps=1, n_periods=5000, save_every=10)
+    return abs(np.degrees(float(run.traj.ys.q[-1, 1])))
+
+
 REST = br.rest_update_controller(P, period=float(HW.period))
 
 
@@ -235,17 +246,10 @@ def test_rest_update_law_rejects_a_bias_and_is_momentum_before_its_first_update(
     np.testing.assert_array_equal(np.asarray(a.traj.ys.q)[before], np.asarray(m.traj.ys.q)[before])
     # wrong model (the controller row of Table 3.1 on the simulator's plant): offsets removed
     model = b2d.load_params("balancer2d", "controller")
-    cmd = commands.constant(0.0)
-    out = {}
-    for name, ctrl in (("rest", br.rest_update_controller(model, period=float(HW.period))),
-                       ("momentum", mc.momentum_controller(model, 7.0))):
-        x0 = hwm.rest_state(P, HW, CHAIN, jnp.stack([b2d.balanced_q1(P, -0.5), -0.5]))
-        c0 = hwm.controller_init(HW, CHAIN, x0, ctrl, cmd)
-        run = hwm.hardware_rollout(P, HW, CHAIN, hwm.sampled_controller(ctrl, model, HW, CHAIN,
-                                                                        cmd), x0, c0,
-                                   n_substeps=1, n_periods=5000, save_every=10)
-        out[name] = abs(np.degrees(float(run.traj.ys.q[-1, 1])))
-    assert out["momentum"] > 0.3 and out["rest"] < 0.1 * out["momentum"]
+    rest = _wrong_model_knee_offset(br.rest_update_controller(model, period=float(HW.period)),
+                                    model)
+    mom = _wrong_model_knee_offset(mc.momentum_controller(model, 7.0), model)
+    assert mom > 0.3 and rest < 0.1 * mom
     with pytest.raises(ValueError, match="update times"):
         br.rest_update_controller(P, times=(1.0, -2.0))
 
@@ -336,17 +340,10 @@ def test_rest_integral_law_rejects_a_bias_and_is_momentum_until_it_is_calm():
     np.testing.assert_allclose(qa[ts < LATE.t_on], qm[ts < LATE.t_on], rtol=0, atol=1e-12)
     assert np.max(np.abs(qa - qm)) < 1e-4
     model = b2d.load_params("balancer2d", "controller")
-    cmd = commands.constant(0.0)
-    out = {}
-    for name, ctrl in (("late", br.rest_integral_controller(model, period=float(HW.period))),
-                       ("momentum", mc.momentum_controller(model, 7.0))):
-        x0 = hwm.rest_state(P, HW, CHAIN, jnp.stack([b2d.balanced_q1(P, -0.5), -0.5]))
-        c0 = hwm.controller_init(HW, CHAIN, x0, ctrl, cmd)
-        run = hwm.hardware_rollout(P, HW, CHAIN, hwm.sampled_controller(ctrl, model, HW, CHAIN,
-                                                                        cmd), x0, c0,
-                                   n_substeps=1, n_periods=5000, save_every=10)
-        out[name] = abs(np.degrees(float(run.traj.ys.q[-1, 1])))
-    assert out["momentum"] > 0.3 and out["late"] < 0.1 * out["momentum"]
+    late = _wrong_model_knee_offset(br.rest_integral_controller(model, period=float(HW.period)),
+                                    model)
+    mom = _wrong_model_knee_offset(mc.momentum_controller(model, 7.0), model)
+    assert mom > 0.3 and late < 0.1 * mom
 
 
 def test_rest_integral_law_switches_bumplessly_and_falls_back_on_fast_motion():

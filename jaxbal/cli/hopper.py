@@ -171,15 +171,8 @@ def _sequence_figures(params, pl):
     s = mh.sequence_settings(list(pl.etas), list(pl.hop_lengths), list(pl.poles))
     r = jax.jit(lambda q: mh.simulate_hops(params, q))(s)
     n = len(pl.rows)
-    t_hop = np.asarray(r.t_hop)
-    offset = np.concatenate([[0.0], np.cumsum(t_hop)[:-1]])
-    t_all, q_all = [], []
-    for k in range(n):
-        ts = np.asarray(r.ts[k])
-        keep = ts <= t_hop[k] + 1e-9 if k < n - 1 else np.ones_like(ts, bool)
-        t_all.append(ts[keep] + offset[k])
-        q_all.append(np.asarray(r.ys.q[k])[keep])
-    t, q = np.concatenate(t_all), np.concatenate(q_all)
+    offset = np.concatenate([[0.0], np.cumsum(np.asarray(r.t_hop))[:-1]])
+    t, q = r.samples()
     com = np.asarray(hop.com(params.body, jnp.asarray(q)))
     fig, axs = plt.subplots(2, 1, figsize=(9, 6))
     axs[0].plot(com[:, 0], com[:, 1], label="CoM")

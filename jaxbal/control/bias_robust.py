@@ -374,9 +374,7 @@ class BiasRobustController:
         bias. ``xi(0)`` makes the first torque the momentum controller's at the corrected
         reading (bumpless).
         """
-        q = state.q
-        b = (q[..., 0] - b2d.balanced_q1(self.p, q[..., 1]) if self.calibrate
-             else jnp.zeros_like(q[..., 0]))
+        b = _calibration(self.p, state.q, self.calibrate)
         st = self._corrected(state, b)
         g = self.gains(command)
         tau0 = torque(self.p, g, st, 0.0, self._L_d(command))
@@ -442,6 +440,12 @@ def simulate(plant: b2d.Params, x0: b2d.State, *, pole, command=0.0, model=None,
 
 
 UPRIGHT = (np.pi / 2, 0.0, 0.0, 0.0)
+
+
+def _calibration(p: b2d.Params, q, calibrate: bool):
+    """The passive joint's bias read at rest, ``q1_hat - q1d(q2_hat)`` (3.10), or 0."""
+    return (q[..., 0] - b2d.balanced_q1(p, q[..., 1]) if calibrate
+            else jnp.zeros_like(q[..., 0]))
 
 
 def _vector_field(p, x, tau):
@@ -584,9 +588,7 @@ class RestUpdateController:
 
     def memory_init(self, t, state, command: Command):
         """``(xi(0), b) = (0, q1_hat - q1d(q2_hat))`` (calibration at rest, (3.10))."""
-        q = state.q
-        b = (q[..., 0] - b2d.balanced_q1(self.p, q[..., 1]) if self.calibrate
-             else jnp.zeros_like(q[..., 0]))
+        b = _calibration(self.p, state.q, self.calibrate)
         return jnp.zeros_like(b), b
 
     extend = staticmethod(BiasRobustController.extend)
@@ -702,9 +704,7 @@ class RestDetectController:
     def memory_init(self, t, state, command: Command):
         """``(0, q1_hat - q1d(q2_hat), 0, 0, 0)`` (calibration at rest (3.10), timers and count
         at zero)."""
-        q = state.q
-        b = (q[..., 0] - b2d.balanced_q1(self.p, q[..., 1]) if self.calibrate
-             else jnp.zeros_like(q[..., 0]))
+        b = _calibration(self.p, state.q, self.calibrate)
         z = jnp.zeros_like(b)
         return z, b, z, z, z
 
@@ -791,21 +791,21 @@ class RestIntegralController:
         self.integral = BiasRobustController(p, pole, integral_pole, tracking, calibrate=False)
         self.momentum = mc.momentum_controller(p, pole, tracking)
 
-    def _taus(self, t, state, command: Command):
-        b = jnp.asarray(state.b, dtype=state.q.dtype)
-        st = BiasRobustController._corrected(state, b)
-        tm = self.momentum(t, st, command)
-        ti = self.integral(t, IntegralState(q=st.q, dq=st.dq, xi=state.xi), command)
-        return tm, ti, st
+    @staticmethod
+    def _reading(state) -> b2d.State:
+        return BiasRobustController._corrected(state, jnp.asarray(state.b, dtype=state.q.dtype))
 
     def __call__(self, t, state, command: Command):
-        tm, ti, _ = self._taus(t, state, command)
+        st = self._reading(state)
+        tm = self.momentum(t, st, command)
+        ti = self.integral(t, IntegralState(q=st.q, dq=st.dq, xi=state.xi), command)
         return jnp.where(state.mode == 1.0, ti, tm)
 
     def memory_rate(self, t, state, command: Command):
         """``(xi', b', mode')`` of the class docstring (jumps as rates over one period)."""
         dt, T = state.q.dtype, self.period
-        tm, _, st = self._taus(t, state, command)
+        st = self._reading(state)
+        tm = self.momentum(t, st, command)
         w = jnp.abs(state.dq)
         wmax = jnp.maximum(w[..., 0], w[..., 1])
         start = (state.mode == 0.0) & (jnp.asarray(t) >= self.t_on) & (wmax < self.w_rest)
@@ -820,9 +820,7 @@ class RestIntegralController:
 
     def memory_init(self, t, state, command: Command):
         """``(0, q1_hat - q1d(q2_hat), 0)``: calibration at rest (3.10), momentum phase."""
-        q = state.q
-        b = (q[..., 0] - b2d.balanced_q1(self.p, q[..., 1]) if self.calibrate
-             else jnp.zeros_like(q[..., 0]))
+        b = _calibration(self.p, state.q, self.calibrate)
         z = jnp.zeros_like(b)
         return z, b, z
 

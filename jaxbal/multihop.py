@@ -34,7 +34,9 @@ from jaxbal.robots import hopper2d as hop
 
 __all__ = ["CaptureBand", "in_band", "SequenceRun", "simulate_hops", "stack_settings",
            "LAUNCH_TABLE", "HOP_RANGE", "warm_start", "sequence_settings", "MAX_TARGET", "Plan",
-           "check_target", "make_sequence_fn", "chaining_rows", "choose_hops", "plan"]
+           "check_target", "make_sequence_fn", "make_batch_fn", "chaining_rows", "choose_hops",
+           "plan", "plan_batch", "REST_BAND", "T_AFTER", "naive_hops", "naive_plan",
+           "compare_plans"]
 
 
 class CaptureBand(NamedTuple):
@@ -48,6 +50,17 @@ class CaptureBand(NamedTuple):
     rate: float = 0.01
     foot_rate: float = 0.003
     settle: float = 0.5
+
+
+#: The robot at rest: the study's tight band (``docs/hopper.md``, "How tight the band must be"),
+#: from which a second hop is the first one to within 0.1 mm. The sequences of
+#: :func:`plan_batch` and :func:`naive_plan` are timed until the robot is in it after the last
+#: hop; the naive plan also waits for it between hops.
+REST_BAND = CaptureBand(angle=0.001, rate=0.003, foot_rate=0.001, settle=1.0)
+
+#: Seconds simulated after each launch by the planners: enough for every hop of the table to
+#: reach :data:`REST_BAND` (the slowest took 4.4 s from its start with the 1.6-s launch).
+T_AFTER = 3.5
 
 
 def in_band(band: CaptureBand, t, x: hop.HopperState, c: hc.HopPhase) -> jax.Array:
@@ -66,7 +79,8 @@ class SequenceRun(NamedTuple):
     ``launched``: the hop was started (every earlier hop entered the band); ``captured``: the
     robot entered the band after this hop's landing; ``t_hop``: the hop's time from its start
     to that entry (its whole horizon if it never entered); ``start``: the state at the hop's
-    start; ``final``: the final state of the last launched hop; ``ts``, ``ys``: each hop's
+    start; ``final``: the final state of the last launched hop; ``end``: the state at which
+    each hop ended (its band entry, else its final state); ``ts``, ``ys``: each hop's
     saved samples (time from the hop's start; only those up to ``t_hop`` belong to the
     sequence, except for the last hop, whose whole run does).
     """
@@ -77,6 +91,7 @@ class SequenceRun(NamedTuple):
     t_hop: jax.Array
     start: hop.HopperState
     final: hop.HopperState
+    end: hop.HopperState
     ts: jax.Array
     ys: hop.HopperState
 
@@ -110,15 +125,23 @@ def stack_settings(settings) -> hc.HopSettings:
 def simulate_hops(params: hop.HopperParams, settings: hc.HopSettings, *,
                   band: CaptureBand | None = None, t_after: float = 3.0, h=None, period=None,
                   save_every: int = 100, launch_duration="config",
-                  start: hop.HopperState | None = None) -> SequenceRun:
+                  start: hop.HopperState | None = None, final_band: CaptureBand | None = None,
+                  couple_starts: bool = True) -> SequenceRun:
     """Simulate the hops of ``settings`` (leaves with a leading axis of N hops) one after another.
 
     Each hop is :func:`jaxbal.hopsim.simulate_hop` with ``max_launch`` equal to the launch's
     duration and ``t_after`` seconds after it; the next one starts from the state at which this
     one entered ``band`` (module docstring). ``start``: the first launch's start state (default
     upright at rest at x = 0). A one-hop sequence is ``simulate_hop`` with the same arguments.
+
+    ``final_band``: the band whose entry ends the last hop's time (default ``band``; e.g.
+    :data:`REST_BAND` to count the sequence until the robot is at rest). ``couple_starts=False``
+    holds each hop's start state constant for differentiation (``lax.stop_gradient``; the values
+    are unchanged): a derivative then only sees how a hop's own settings move it, the diagonal
+    blocks of the sequence's Jacobian (:func:`make_sequence_fn`).
     """
     band = CaptureBand() if band is None else band
+    final_band = band if final_band is None else final_band
     h, period, launch_duration = hopsim._step_defaults(h, period, launch_duration)
     if launch_duration is None:
         raise ValueError("simulate_hops needs a fixed launch_duration (seconds or 'config')")
@@ -126,35 +149,44 @@ def simulate_hops(params: hop.HopperParams, settings: hc.HopSettings, *,
     if len(n) != 1 or n[0] < 1 or jnp.shape(settings.eta_d) != (n[0], 4):
         raise ValueError("settings need a leading axis of N >= 1 hops (hop_length (N,), eta_d "
                          f"(N, 4)), got {n} and {jnp.shape(settings.eta_d)}")
-    for name, v in band._asdict().items():
-        if not float(v) >= 0:
-            raise ValueError(f"capture band {name} = {v} must be >= 0")
+    for b in (band, final_band):
+        for name, v in b._asdict().items():
+            if not float(v) >= 0:
+                raise ValueError(f"capture band {name} = {v} must be >= 0")
+    n_hops = int(n[0])
 
-    def one(x0, s):
+    def one(x0, s, last):
+        def latch(t, x, c):
+            return jnp.where(last, in_band(final_band, t, x, c), in_band(band, t, x, c))
+
         run = hopsim.simulate_hop(params, s, h=h, period=period, t_after=t_after,
                                   max_launch=launch_duration, save_every=save_every,
                                   checkpoint=False, launch_duration=launch_duration,
-                                  start=x0, latch=lambda t, x, c: in_band(band, t, x, c))
+                                  start=x0, latch=latch)
         return run, hopsim.hop_summary(params, run)
 
-    def body(carry, s):
+    def body(carry, sk):
         x0, going = carry
-        run, summ = one(x0, s)
+        s, k = sk
+        if not couple_starts:
+            x0 = jax.lax.stop_gradient(x0)
+        run, summ = one(x0, s, k == n_hops - 1)
         lt = run.latch
         final = jax.tree_util.tree_map(lambda a: a[-1], run.traj.ys)
         nxt = jax.tree_util.tree_map(lambda a, b: jnp.where(going & lt.found, a, b), lt.x, x0)
         t_hop = jnp.where(lt.found, lt.t, run.traj.ts[-1])
-        out = (summ, going, lt.found & going, t_hop, x0, final, run.traj.ts, run.traj.ys)
+        end = jax.tree_util.tree_map(lambda a, b: jnp.where(lt.found, a, b), lt.x, final)
+        out = (summ, going, lt.found & going, t_hop, x0, final, end, run.traj.ts, run.traj.ys)
         return (nxt, going & lt.found), out
 
     if start is None:
         start = hop.stance_state(params, jnp.array([jnp.pi / 2, 0.0]))
-    (_, _), (summ, launched, captured, t_hop, starts, finals, ts, ys) = jax.lax.scan(
-        body, (start, jnp.array(True)), settings)
+    (_, _), (summ, launched, captured, t_hop, starts, finals, ends, ts, ys) = jax.lax.scan(
+        body, (start, jnp.array(True)), (settings, jnp.arange(n_hops)))
     last = jnp.sum(launched) - 1          # the last launched hop (the first is always)
     final = jax.tree_util.tree_map(lambda a: a[last], finals)
     return SequenceRun(summary=summ, launched=launched, captured=captured, t_hop=t_hop,
-                       start=starts, final=final, ts=ts, ys=ys)
+                       start=starts, final=final, end=ends, ts=ts, ys=ys)
 
 
 # --------------------------------------------------------------------------- launch states
@@ -206,7 +238,7 @@ class Plan(NamedTuple):
     """A planned hop sequence and its simulated outcome (NumPy values)."""
 
     target_m: float
-    rows: tuple                 # the table row (commanded L_H) each hop was warm-started from
+    rows: tuple                 # the table row (its L_H) each hop was warm-started from
     hop_lengths: "object"       # (N,) commanded L_H
     etas: "object"              # (N, 4) launch states after refinement
     poles: "object"             # (N,) launch poles
@@ -244,24 +276,30 @@ def check_target(x) -> float:
     return xf
 
 
+def _outcome(r: SequenceRun) -> dict:
+    """The per-sequence quantities a planner reads (JAX values)."""
+    s = r.summary
+    return {"final_x": r.final.q[0], "xi": s["landing_capture_error_m"],
+            "rebalanced": s["rebalanced"][-1] & jnp.all(r.launched),
+            "captured": r.captured, "launched": r.launched, "t_hop": r.t_hop,
+            "total_time": r.total_time_s, "hop_length": s["hop_length_m"],
+            "contact_lost": s["contact_lost_in_launch_s"]}
+
+
 def make_sequence_fn(params: hop.HopperParams, n_hops: int, *,
-                     band: CaptureBand | None = None, t_after: float = 3.0):
+                     band: CaptureBand | None = None, t_after: float = T_AFTER,
+                     final_band: CaptureBand | None = None, launch_duration="config"):
     """Jitted ``outcome(settings)`` and ``both(settings) -> (outcome, d r / d etas)``.
 
     ``r = (final foot x, xi_1, ..., xi_N)``: the final foot position and each hop's landing
     capture error (:func:`jaxbal.hopsim.landing_capture_error`); the Jacobian, ``(N + 1) x 4N``
-    in the launch states, is forward mode through the whole sequence.
+    in the launch states, is forward mode through the whole sequence (4N tangents).
     """
     band = CaptureBand() if band is None else band
+    kw = dict(band=band, final_band=final_band, t_after=t_after, launch_duration=launch_duration)
 
     def outcome(settings):
-        r = simulate_hops(params, settings, band=band, t_after=t_after)
-        s = r.summary
-        return {"final_x": r.final.q[0], "xi": s["landing_capture_error_m"],
-                "rebalanced": s["rebalanced"][-1] & jnp.all(r.launched),
-                "captured": r.captured, "launched": r.launched, "t_hop": r.t_hop,
-                "total_time": r.total_time_s, "hop_length": s["hop_length_m"],
-                "contact_lost": s["contact_lost_in_launch_s"]}
+        return _outcome(simulate_hops(params, settings, **kw))
 
     def both(settings):
         def res(etas):
@@ -274,21 +312,56 @@ def make_sequence_fn(params: hop.HopperParams, n_hops: int, *,
     return jax.jit(outcome), jax.jit(both)
 
 
+def make_batch_fn(params: hop.HopperParams, *, band: CaptureBand | None = None,
+                  t_after: float = T_AFTER, final_band: CaptureBand | None = None,
+                  launch_duration="config"):
+    r"""Jitted ``f(settings) -> (outcome, jac)`` vmapped over a batch of sequences.
+
+    ``settings``: leaves ``(B, N, ...)``. ``jac`` (``(B, 2, N, 5)``): for each hop ``k``, the
+    derivative of its displacement ``d_k`` (foot x at its end minus at its start; the last
+    hop's end is the final state) and of its capture error ``xi_k`` with respect to its own
+    ``z_k = (eta^d_k, L_H,k)``, each hop's start state held fixed (``couple_starts=False``).
+    These are the diagonal blocks of the sequence's Jacobian; since the final position is
+    ``x_0 + sum_k d_k``, ``d x_final / d z_k ~ d d_k / d z_k``. The neglected blocks are what
+    a hop's start state (the previous hop's band entry) passes on, about a tenth of the
+    diagonal ones on the table's rows. One forward pass with 5 tangents gives all of them,
+    whatever N (the full Jacobian needs 5N).
+    """
+    band = CaptureBand() if band is None else band
+
+    def per_hop(settings, w):
+        s = settings._replace(eta_d=settings.eta_d + w[None, :4],
+                              hop_length=settings.hop_length + w[4])
+        r = simulate_hops(params, s, band=band, final_band=final_band, t_after=t_after,
+                          launch_duration=launch_duration, couple_starts=False)
+        ends = r.end.q[:, 0].at[-1].set(r.final.q[0])
+        return jnp.stack([ends - r.start.q[:, 0], r.summary["landing_capture_error_m"]]), \
+            _outcome(r)
+
+    def both(settings):
+        jac, o = jax.jacfwd(lambda w: per_hop(settings, w), has_aux=True)(
+            jnp.zeros(5, settings.eta_d.dtype))
+        return o, jac
+
+    return jax.jit(jax.vmap(both))
+
+
 def chaining_rows(params: hop.HopperParams, *, band: CaptureBand | None = None,
-                  t_after: float = 3.0):
+                  t_after: float = T_AFTER, launch_duration="config"):
     """The rows of :data:`LAUNCH_TABLE` that chain, and their displacement per hop.
 
-    Each row runs twice in a row (one vmapped two-hop sequence per row). A row chains when
-    the robot enters the band after the first hop and the second hop, launched from there,
-    rebalances; its displacement is the first hop's final foot position (hop length plus
-    slip). Returns ``[(row index, displacement m), ...]``.
+    Each row runs twice in a row (one vmapped two-hop sequence per row), the second launched
+    from ``band``. A row chains when the robot enters the band after the first hop and the
+    second hop, launched from there, rebalances; its displacement is the first hop's final
+    foot position (hop length plus slip). Returns ``[(row index, displacement m), ...]``.
     """
     import numpy as np
 
     band = CaptureBand() if band is None else band
     seqs = [sequence_settings([np.asarray(e)] * 2, [L] * 2, [p] * 2) for L, e, p in LAUNCH_TABLE]
     batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *seqs)
-    r = jax.jit(jax.vmap(lambda s: simulate_hops(params, s, band=band, t_after=t_after)))(batch)
+    r = jax.jit(jax.vmap(lambda s: simulate_hops(params, s, band=band, t_after=t_after,
+                                                 launch_duration=launch_duration)))(batch)
     ok = np.asarray(r.captured[:, 0]) & np.asarray(r.summary["rebalanced"][:, 1])
     x1 = np.asarray(r.summary["final_foot_x_m"][:, 0])
     return [(i, float(x1[i])) for i in range(len(LAUNCH_TABLE)) if ok[i]]
@@ -322,100 +395,328 @@ def choose_hops(displacements, target: float, *, slack: float = 0.05, max_hops: 
                      f"{min(d.values()):.3f} m)")
 
 
-def plan(params: hop.HopperParams, target, *, band: CaptureBand | None = None,
-         t_after: float = 3.0, tol: float = 1e-3, max_iter: int = 8,
-         capture_band=(-0.03, 0.02), progress: bool = False) -> Plan:
-    """Hops from rest at x = 0 to rest at ``target`` (m).
+def _group(sizes):
+    """``{n: [indices with sizes[i] == n]}`` in first-seen order."""
+    out: dict = {}
+    for i, n in enumerate(sizes):
+        out.setdefault(n, []).append(i)
+    return out
+
+
+def _batched(settings_list):
+    """Stack sequences' settings (each leaves (N, ...)) into (B, N, ...) NumPy leaves."""
+    import numpy as np
+
+    return jax.tree_util.tree_map(lambda *a: np.stack([np.asarray(x) for x in a]),
+                                  *settings_list)
+
+
+def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = None,
+               final_band: CaptureBand | None = REST_BAND, t_after: float = T_AFTER,
+               launch_duration="config", tol: float = 1e-3, max_iter: int = 10,
+               capture_band=(-0.03, 0.02), margin: float = 0.003, length_scale: float = 0.1,
+               progress: bool = False) -> list:
+    r"""Hops from rest at x = 0 to rest at each of ``targets`` (m); one :class:`Plan` each.
 
     1. The table's launch states that chain (:func:`chaining_rows`) and their displacement
        per hop (hop length plus slip).
-    2. The fewest hops, each from one of those rows, whose displacements add up to within
-       5 cm of the target (:func:`choose_hops`): fewer hops, less time.
-    3. All launch states refined together: Gauss-Newton on ``r = (final x - target, distance
-       of each xi_k from capture_band)`` with the Jacobian through the whole sequence
-       (:func:`make_sequence_fn`; minimum-norm step in the launch states scaled by the thesis
-       box, :func:`jaxbal.optimise.launch.gauss_newton_step`; a trust region that grows after
-       an accepted step and shrinks after a refused one). A step is accepted when it lowers
-       ``sum |r|`` and keeps every hop captured and the last rebalanced. It stops when
-       ``|final x - target| <= tol`` with every hop captured and the last one rebalanced.
+    2. For each target the fewest hops, each from one of those rows, whose displacements add
+       up to within 5 cm of it (:func:`choose_hops`): fewer hops, less time.
+    3. Every hop's launch state and commanded length ``z_k = (eta^d_k, L_H,k)`` refined
+       together, for all targets with the same number of hops in one vmapped call per
+       iteration: Gauss-Newton on ``r = (final x - target, distance of each xi_k from
+       capture_band)``, each xi within ``margin`` of the band's edge held there to first order.
+       The final position's derivative is ``sum_k d d_k / d z_k`` through each
+       whole hop (:func:`make_batch_fn`, 5 tangents); the step is the minimum-norm one in
+       ``z`` scaled by the thesis box and ``length_scale``
+       (:func:`jaxbal.optimise.launch.gauss_newton_step`), within a trust region per target
+       that doubles after an accepted step and shrinks fourfold after a refused one. A step is
+       accepted when it lowers the merit ``|r|`` and keeps every
+       hop captured and the last rebalanced. A target is done when ``|final x - target| <= tol`` with every hop
+       captured and the last one rebalanced.
 
+    Each later launch starts from ``band`` (the capture band); the sequence's time runs until
+    the robot is in ``final_band`` (default :data:`REST_BAND`, at rest) after the last hop.
     The torque limit holds by saturation inside the simulation; the loss of contact in each
     launch is reported, not constrained (as in :func:`jaxbal.optimise.launch.search_launch`).
-    Returns the best plan met (``met`` says whether it reached ``tol``).
+    Returns the best plan met for each target (``met`` says whether it reached ``tol``;
+    ``message`` says why not).
     """
     import numpy as np
 
     from jaxbal.optimise.launch import THESIS_BOX, gauss_newton_step
 
     band = CaptureBand() if band is None else band
-    x = check_target(target)
+    xs = [check_target(x) for x in np.atleast_1d(np.asarray(targets, dtype=object)).tolist()]
+    if not xs:
+        raise ValueError("no targets given")
+    for name, v in (("tol", tol), ("length_scale", length_scale)):
+        if not float(v) > 0:
+            raise ValueError(f"{name} = {v} must be positive")
 
     def say(msg):
         if progress:
-            print(f"hop-to {x:g} m: {msg}", flush=True)
+            print(f"hop-to: {msg}", flush=True)
 
-    disp = chaining_rows(params, band=band, t_after=t_after)
+    disp = chaining_rows(params, band=band, t_after=t_after, launch_duration=launch_duration)
     say("displacement per hop of the chaining table rows: "
         + ", ".join(f"{LAUNCH_TABLE[r][0]} m -> {d:.4f} m" for r, d in disp))
-    rows = choose_hops(disp, x)
-    n = len(rows)
-    say(f"{n} hop(s) from the rows {[LAUNCH_TABLE[r][0] for r in rows]}")
-    settings = sequence_settings([np.asarray(LAUNCH_TABLE[r][1]) for r in rows],
-                                 [LAUNCH_TABLE[r][0] for r in rows],
-                                 [LAUNCH_TABLE[r][2] for r in rows])
-    _, both = make_sequence_fn(params, n, band=band, t_after=t_after)
-    history = []
-
-    def evaluate(s, kind):
-        o, jac = both(s)
-        o = {k: np.asarray(v) for k, v in o.items()}
-        err = float(o["final_x"]) - x
-        ok = bool(np.all(o["captured"][:-1]) and o["rebalanced"])
-        xi = o["xi"]
-        r = np.concatenate([[err], xi - np.clip(xi, *capture_band)])
-        history.append({"step": kind, "final_x_m": float(o["final_x"]), "error_m": err,
-                        "feasible": ok, "xi_m": xi.tolist(),
-                        "total_time_s": float(o["total_time"])})
-        say(f"{kind}: final x {float(o['final_x']):.5f} m (error {err * 1e3:+.2f} mm), "
-            f"every hop captured and the last rebalanced: {ok}")
-        return o, np.asarray(jac, float), err, ok, r
-
-    cur = (settings, *evaluate(settings, "warm start"))
+    rows = []
+    for x in xs:                    # every target planned, or one line naming those that cannot
+        try:
+            rows.append(choose_hops(disp, x))
+        except ValueError as e:
+            rows.append(e)
+    bad = [(x, r) for x, r in zip(xs, rows, strict=True) if isinstance(r, ValueError)]
+    if bad:
+        raise ValueError(f"{len(bad)} of {len(xs)} targets cannot be planned; the first: "
+                         f"{bad[0][1]}")
+    fn = make_batch_fn(params, band=band, final_band=final_band, t_after=t_after,
+                       launch_duration=launch_duration)
     lo, hi = THESIS_BOX
-    scale = np.tile(0.5 * np.abs(hi - lo), n)
-    radius, it = 0.05, 0
-    while it < max_iter:
-        settings, o, jac, err, ok, r = cur
-        if ok and abs(err) <= tol:
-            break
-        it += 1
-        J = jac.copy()
-        xi = o["xi"]
-        J[1:][(xi >= capture_band[0]) & (xi <= capture_band[1])] = 0.0
-        if not np.all(np.isfinite(J)):
-            say("no derivative (a hop did not land within its horizon): stopping")
-            break
-        step = gauss_newton_step(r, J, scale, max_step=radius)
-        cand = settings._replace(eta_d=settings.eta_d + step.reshape(n, 4))
-        new = (cand, *evaluate(cand, f"Gauss-Newton {it} (radius {radius:g})"))
-        if np.sum(np.abs(new[5])) < np.sum(np.abs(r)) and (new[4] or not ok):
-            cur = new
-            radius = min(2 * radius, 0.5)
-        else:
-            radius *= 0.25
-            if radius < 1e-4:
+    hop_scale = np.concatenate([0.5 * np.abs(hi - lo), [length_scale]])
+    plans: list = [None] * len(xs)
+    for n, idx in _group([len(r) for r in rows]).items():
+        seqs = [sequence_settings([np.asarray(LAUNCH_TABLE[r][1]) for r in rows[i]],
+                                  [LAUNCH_TABLE[r][0] for r in rows[i]],
+                                  [LAUNCH_TABLE[r][2] for r in rows[i]]) for i in idx]
+        cur = _batched(seqs)
+        tgt = np.asarray([xs[i] for i in idx])
+        hist: list = [[] for _ in idx]
+
+        def evaluate(settings, kind, hist=hist, tgt=tgt):
+            o, jac = fn(settings)
+            o = {k: np.array(v) for k, v in o.items()}
+            jac = np.array(jac, float)
+            err = o["final_x"] - tgt
+            ok = np.all(o["captured"][:, :-1], axis=1) & o["rebalanced"]
+            xi = o["xi"]
+            viol = xi - np.clip(xi, *capture_band)
+            r = np.concatenate([err[:, None], viol], axis=1)
+            for b in range(len(tgt)):
+                if kind[b] is not None:
+                    hist[b].append({"step": kind[b], "final_x_m": float(o["final_x"][b]),
+                                    "error_m": float(err[b]), "feasible": bool(ok[b]),
+                                    "xi_m": xi[b].tolist(),
+                                    "total_time_s": float(o["total_time"][b])})
+            return o, jac, err, ok, r
+
+        o, jac, err, ok, r = evaluate(cur, ["warm start"] * len(idx))
+        radius = np.full(len(idx), 0.05)
+        iters = np.zeros(len(idx), int)
+        stop = np.zeros(len(idx), bool)
+        for it in range(1, max_iter + 1):
+            done = (ok & (np.abs(err) <= tol)) | stop
+            say(f"{n} hop(s), {len(idx)} target(s): iteration {it - 1}, "
+                f"{int(np.sum(ok & (np.abs(err) <= tol)))} within {tol * 1e3:g} mm, "
+                f"median |error| {np.median(np.abs(err)) * 1e3:.2f} mm")
+            if np.all(done):
                 break
-    settings, o, jac, err, ok, r = cur
+            eta = np.array(cur.eta_d, float)
+            length = np.array(cur.hop_length, float)
+            kinds: list = [None] * len(idx)
+            for b in np.flatnonzero(~done):
+                J = np.zeros((n + 1, 5 * n))
+                J[0] = jac[b, 0].reshape(-1)
+                # xi outside the band, or within `margin` of its edge: its row (inside, with a
+                # zero residual: the step keeps that xi where it is to first order)
+                xb = o["xi"][b]
+                near = (xb < capture_band[0] + margin) | (xb > capture_band[1] - margin)
+                for k in np.flatnonzero(near):
+                    J[1 + k, 5 * k:5 * k + 5] = jac[b, 1, k]
+                if not np.all(np.isfinite(J)):
+                    stop[b] = True      # a hop did not land within its horizon: no derivative
+                    continue
+                step = gauss_newton_step(r[b], J, np.tile(hop_scale, n),
+                                         max_step=radius[b]).reshape(n, 5)
+                eta[b] += step[:, :4]
+                length[b] += step[:, 4]
+                iters[b] = it
+                kinds[b] = f"Gauss-Newton {it} (radius {radius[b]:g})"
+            cand = cur._replace(eta_d=eta, hop_length=length)
+            o2, jac2, err2, ok2, r2 = evaluate(cand, kinds)
+            for b in range(len(idx)):
+                if kinds[b] is None:
+                    continue
+                if _merit(r2[b]) < _merit(r[b]) and (ok2[b] or not ok[b]):
+                    cur = jax.tree_util.tree_map(lambda c, d, b=b: _set_row(c, d, b), cur, cand)
+                    for k in o:
+                        o[k][b] = o2[k][b]
+                    jac[b], err[b], ok[b], r[b] = jac2[b], err2[b], ok2[b], r2[b]
+                    radius[b] = min(2 * radius[b], 0.5)
+                else:
+                    radius[b] *= 0.25
+                    stop[b] |= radius[b] < 1e-4
+        for b, i in enumerate(idx):
+            plans[i] = _make_plan(xs[i], [LAUNCH_TABLE[r][0] for r in rows[i]],
+                                  jax.tree_util.tree_map(lambda a, b=b: a[b], cur),
+                                  {k: v[b] for k, v in o.items()}, float(err[b]), bool(ok[b]),
+                                  int(iters[b]), hist[b], tol, bool(stop[b]))
+    return plans
+
+
+def _merit(r) -> float:
+    """Merit of a plan's residuals (m): the Euclidean norm of the final error and of each xi's
+    distance from its band."""
+    import numpy as np
+
+    return float(np.linalg.norm(r))
+
+
+def _set_row(c, d, b):
+    """``c`` (NumPy, leading batch axis) with row ``b`` taken from ``d``."""
+    c = c.copy()
+    c[b] = d[b]
+    return c
+
+
+def _make_plan(x, rows, settings, o, err, ok, iterations, history, tol, stopped) -> Plan:
+    """A :class:`Plan` from one target's settings and outcome (``rows``: the table row, as its
+    commanded length, each hop came from)."""
+    import numpy as np
+
+    n = len(rows)
     met = ok and abs(err) <= tol
     if met:
         msg = f"reached {x:g} m within {abs(err) * 1e3:.2f} mm in {n} hop(s), rebalanced"
     else:
-        msg = (f"best plan ends {err * 1e3:+.2f} mm from {x:g} m"
-               + ("" if ok else "; a hop was not captured or the last did not rebalance"))
-    return Plan(target_m=x, rows=tuple(LAUNCH_TABLE[r_][0] for r_ in rows),
+        if not ok:
+            why = "a hop was not captured or the last did not rebalance"
+        elif stopped:
+            why = "no step lowered the residuals any more (trust region below 1e-4)"
+        else:
+            why = f"not within {tol * 1e3:g} mm after {iterations} iterations"
+        msg = f"best plan ends {err * 1e3:+.2f} mm from {x:g} m; {why}"
+    return Plan(target_m=x, rows=tuple(float(r) for r in rows),
                 hop_lengths=np.asarray(settings.hop_length), etas=np.asarray(settings.eta_d),
                 poles=np.asarray(settings.pole_track), final_x_m=float(o["final_x"]),
                 error_m=err, rebalanced=bool(o["rebalanced"]), captured=o["captured"],
                 t_hop=o["t_hop"], total_time_s=float(o["total_time"]),
                 achieved_lengths=o["hop_length"], xi=o["xi"], contact_lost_s=o["contact_lost"],
-                iterations=it, met=met, history=history, message=msg)
+                iterations=iterations, met=met, history=history, message=msg)
+
+
+def plan(params: hop.HopperParams, target, **kw) -> Plan:
+    """One target's :func:`plan_batch` (same keywords)."""
+    return plan_batch(params, [check_target(target)], **kw)[0]
+
+
+def naive_hops(target: float) -> tuple[int, int]:
+    """The naive plan's hops for ``target`` (m): ``(N, row)``, the fewest equal hops whose length
+    ``target / N`` is at most the table's longest, and the index of the :data:`LAUNCH_TABLE`
+    row nearest to ``target / N`` (the lower on a tie)."""
+    import math
+
+    x = check_target(target)
+    lo, hi = HOP_RANGE
+    n = max(1, math.ceil(x / hi - 1e-9))
+    if x / n < lo - 0.05:
+        raise ValueError(f"target x = {x:g} m: the shortest row of the table ({lo} m) is more "
+                         f"than 5 cm longer than the target")
+    row = min(range(len(LAUNCH_TABLE)), key=lambda i: (abs(LAUNCH_TABLE[i][0] - x / n), i))
+    return n, row
+
+
+def naive_plan(params: hop.HopperParams, targets, *, t_after: float = T_AFTER,
+               launch_duration="config", tol: float = 1e-3, progress: bool = False) -> list:
+    """The plan a user of the single-hop table alone would make, for comparison with
+    :func:`plan_batch`: the fewest equal hops whose length ``X / N`` is at most the table's
+    longest (0.7 m), each hop the table's row nearest to ``X / N`` (its launch state, launch
+    pole and commanded length; not refined), and a full rebalance between hops (the next
+    launch waits for :data:`REST_BAND`, as does the end of the sequence). Rows are looked up,
+    not interpolated: a launch state between two rows is not one the launch search found, and
+    most such states do not rebalance. Targets with the same N run in one vmapped call.
+    ``met``: every hop captured, the last rebalanced and the final error within ``tol``.
+    Returns one :class:`Plan` per target.
+    """
+    import numpy as np
+
+    xs = [check_target(x) for x in np.atleast_1d(np.asarray(targets, dtype=object)).tolist()]
+    plans: list = [None] * len(xs)
+    hops = [naive_hops(x) for x in xs]
+    ns = [n for n, _ in hops]
+    fn = jax.jit(jax.vmap(lambda s: _outcome(simulate_hops(
+        params, s, band=REST_BAND, final_band=REST_BAND, t_after=t_after,
+        launch_duration=launch_duration))))
+    for n, idx in _group(ns).items():
+        seqs = []
+        for i in idx:
+            L, eta, pole = LAUNCH_TABLE[hops[i][1]]
+            seqs.append(sequence_settings([np.asarray(eta)] * n, [L] * n, [pole] * n))
+        cur = _batched(seqs)
+        o = {k: np.asarray(v) for k, v in fn(cur).items()}
+        if progress:
+            print(f"hop-to (naive): {n} equal hop(s), {len(idx)} target(s) simulated", flush=True)
+        for b, i in enumerate(idx):
+            ob = {k: v[b] for k, v in o.items()}
+            err = float(ob["final_x"]) - xs[i]
+            ok = bool(np.all(ob["captured"][:-1]) and ob["rebalanced"])
+            plans[i] = _make_plan(xs[i], cur.hop_length[b],
+                                  jax.tree_util.tree_map(lambda a, b=b: a[b], cur), ob, err, ok,
+                                  0, [], tol, False)
+    return plans
+
+
+def _at_rest(p: Plan) -> bool:
+    """Every hop captured and the last rebalanced (the sequence ended with the robot up)."""
+    import numpy as np
+
+    return bool(np.all(p.captured[:-1]) and p.rebalanced)
+
+
+def compare_plans(plans, naive, *, tol: float = 1e-3, level: float = 0.95) -> dict:
+    """Summary of :func:`plan_batch` against :func:`naive_plan` on the same targets.
+
+    Shares carry Clopper-Pearson intervals; the time saving is the paired per-target ratio
+    ``T_planned / T_naive`` on the targets where both sequences end at rest (a sequence
+    whose robot falls has no time to rest), its median with the distribution-free interval of
+    :func:`jaxbal.stats.median_interval`, next to the ratio of the two median times. ``tol``:
+    the tolerance the plans were made with (m).
+    """
+    import numpy as np
+
+    from jaxbal import stats
+
+    if len(plans) != len(naive) or any(
+            a.target_m != b.target_m for a, b in zip(plans, naive, strict=True)):
+        raise ValueError("plans and naive must be for the same targets, in the same order")
+    n = len(plans)
+    met = np.array([p.met for p in plans])
+    err = np.array([abs(p.error_m) for p in plans])
+    t = np.array([p.total_time_s for p in plans])
+    rest_n = np.array([_at_rest(p) for p in naive])
+    err_n = np.array([abs(p.error_m) for p in naive])
+    t_n = np.array([p.total_time_s for p in naive])
+    both = met & rest_n
+    out = {"targets": n, "tol_m": float(tol),
+           "reached": int(met.sum()),
+           "reached_interval": stats.clopper_pearson_interval(int(met.sum()), n, level),
+           "median_abs_error_m": float(np.median(err)),
+           "max_abs_error_m_reached": float(err[met].max()) if met.any() else None,
+           "median_total_time_s": float(np.median(t[met])) if met.any() else None,
+           "hops": {str(k): int(np.sum([len(p.rows) == k for p in plans]))
+                    for k in sorted({len(p.rows) for p in plans})},
+           "naive_at_rest": int(rest_n.sum()),
+           "naive_at_rest_interval": stats.clopper_pearson_interval(int(rest_n.sum()), n, level),
+           "naive_within_tol": int(np.sum(rest_n & (err_n <= tol))),
+           "naive_within_1cm": int(np.sum(rest_n & (err_n <= 0.01))),
+           "naive_median_abs_error_m": float(np.median(err_n[rest_n])) if rest_n.any()
+           else None,
+           "naive_median_total_time_s": float(np.median(t_n[rest_n])) if rest_n.any()
+           else None,
+           "both_at_rest": int(both.sum()),
+           "not_reached": [{"target_m": p.target_m, "why": p.message} for p in plans
+                           if not p.met],
+           "naive_fell": [p.target_m for p in naive if not _at_rest(p)]}
+    if both.any():
+        ratio = t[both] / t_n[both]
+        out.update({
+            "time_ratio_median": float(np.median(ratio)),
+            "time_ratio_median_interval": stats.median_interval(ratio, level)
+            if both.sum() > 5 else None,
+            "median_time_both_s": float(np.median(t[both])),
+            "naive_median_time_both_s": float(np.median(t_n[both])),
+            "ratio_of_median_times_both": float(np.median(t[both]) / np.median(t_n[both])),
+            "time_saving_median": float(1 - np.median(ratio))})
+    return out
+

@@ -18,6 +18,10 @@ not needed at run time; the tests check every function against ``scipy.stats``):
   success, the smallest ``n`` with ``1 - (1 - p)^n >= 1/2``;
 * :func:`bootstrap_median_ratio_interval`: a percentile-bootstrap interval of
   ``median(a) / median(b)`` for two independent samples;
+* :func:`median_interval`: the distribution-free interval of a median from two order
+  statistics, ``[x_(l), x_(n+1-l)]`` with the largest ``l`` for which
+  ``P(X <= l - 1) <= alpha/2``, ``X ~ Binomial(n, 1/2)`` (coverage at least ``level`` for
+  any continuous distribution);
 * :func:`pareto_front`: the non-dominated entries when one score is maximised and another
   minimised (success rate against settling time);
 * :func:`settling_time`: the instant after which a signal stays inside its band, from the
@@ -34,7 +38,8 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = ["McNemar", "bootstrap_median_ratio_interval", "clopper_pearson_interval",
-           "geometric_count_median", "mcnemar", "mcnemar_exact_p", "pareto_front",
+           "geometric_count_median", "mcnemar", "mcnemar_exact_p", "median_interval",
+           "pareto_front",
            "settling_time", "wilson_interval"]
 
 
@@ -169,6 +174,25 @@ def bootstrap_median_ratio_interval(num, den, *, n_boot: int = 20000, seed: int 
     am = np.median(rng.choice(a, (int(n_boot), a.size)), axis=1)
     lo, hi = np.percentile(am / bm, [50 * (1 - level), 50 * (1 + level)])
     return float(lo), float(hi)
+
+
+def median_interval(x, level: float = 0.95) -> tuple[float, float]:
+    """Distribution-free interval of the median of the sample ``x``: the order statistics
+    ``x_(l)`` and ``x_(n+1-l)`` (1-based) with the largest ``l`` whose coverage
+    ``1 - 2 P(X <= l - 1)``, ``X ~ Binomial(n, 1/2)``, is at least ``level``. For samples too
+    small to reach ``level`` (n <= 5 at 0.95) the whole range ``(-inf, inf)`` is returned."""
+    a = np.sort(np.asarray(x, float).ravel())
+    n = a.size
+    if n == 0 or not np.all(np.isfinite(a)):
+        raise ValueError(f"median_interval needs a non-empty sample of finite values, got {n} "
+                         f"values ({int(np.sum(~np.isfinite(a)))} not finite)")
+    alpha = 1.0 - _level(level)
+    lo = 0
+    while lo + 1 <= n // 2 and 2 * _binom_cdf(lo, n, 0.5) <= alpha:
+        lo += 1     # l = lo is admissible: P(X <= l - 1) <= alpha / 2
+    if lo == 0:
+        return -math.inf, math.inf
+    return float(a[lo - 1]), float(a[n - lo])
 
 
 def pareto_front(maximise, minimise) -> list[int]:

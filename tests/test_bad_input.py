@@ -211,6 +211,13 @@ CASES = [
     ("hop-to", "hop-to --x 25 --out {out}", "beyond 20 m"),
     ("hop-to", "hop-to --x 2.0 --out {out} --tol 0", "--tol"),
     ("hop-to", "hop-to --x 2.0 --out {out} --config {in}/folder", "folder"),
+    ("hop-to", "hop-to --x 1.0 -2 --out {out}", "behind the robot"),
+    ("hop-to", "hop-to --x-range 1 30 4 --out {out}", "beyond 20 m"),
+    ("hop-to", "hop-to --x-range 1 3 0 --out {out}", "--x-range N"),
+    ("hop-to", "hop-to --x-range 1 3 2.5 --out {out}", "--x-range N"),
+    ("hop-to", "hop-to --x-range 3 1 4 --out {out}", "must not exceed"),
+    ("hop-to", "hop-to --x 2 --x-range 1 3 4 --out {out}", "one of the two"),
+    ("hop-to", "hop-to --out {out}", "one of the two"),
     # optimise-launch
     *[("optimise-launch", f"optimise-launch --hop-length 0.4 --rounds 1 {a}", w)
       for a, w in OUT_CASES],

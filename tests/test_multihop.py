@@ -172,6 +172,120 @@ def test_choose_hops_takes_the_fewest_hops_then_the_smallest_error():
         assert [disp[r] for r in rows] == sorted((disp[r] for r in rows), reverse=True)
 
 
+def test_held_start_states_leave_the_values_and_give_the_diagonal_blocks():
+    """``couple_starts=False`` changes no value; the planner's 5-tangent Jacobian
+    (:func:`jaxbal.multihop.make_batch_fn`) is then the diagonal blocks of the full one
+    (10 tangents, start states held), and those are within 15 % of the coupled sequence's
+    (the start state passes on about a tenth)."""
+    seq = mh.sequence_settings([np.asarray(mh.LAUNCH_TABLE[4][1])] * 2, [0.7, 0.7], [20.0] * 2)
+
+    def per_hop(z, couple):
+        r = mh.simulate_hops(P, seq._replace(eta_d=z[:, :4], hop_length=z[:, 4]),
+                             couple_starts=couple, t_after=mh.T_AFTER)
+        ends = r.end.q[:, 0].at[-1].set(r.final.q[0])
+        return jnp.stack([ends - r.start.q[:, 0], r.summary["landing_capture_error_m"]])
+
+    z0 = jnp.concatenate([seq.eta_d, seq.hop_length[:, None]], 1)
+    held = jax.jit(jax.jacfwd(lambda z: per_hop(z, False)))(z0)      # (2, 2 hops, 2 hops, 5)
+    coupled = jax.jit(jax.jacfwd(lambda z: per_hop(z, True)))(z0)
+    o, jac = mh.make_batch_fn(P)(jax.tree_util.tree_map(lambda a: a[None], seq))
+    jac = np.asarray(jac[0])
+    for k in range(2):
+        np.testing.assert_allclose(jac[:, k], np.asarray(held[:, k, k]), rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(held[:, 0, 1]), 0.0)   # causality
+    np.testing.assert_array_equal(np.asarray(held[:, 1, 0]), 0.0)   # the start held
+    c = np.asarray(coupled)
+    assert np.abs(c[0, 1, 0]).max() > 1e-3                           # what is neglected
+    d0 = np.asarray(held[0, 1, 1]) + np.asarray(held[0, 0, 0])
+    full = c[0, 1, 1] + c[0, 0, 0] + c[0, 1, 0]                      # d(x_final)/dz, both hops
+    assert np.linalg.norm(d0 - full) <= 0.15 * np.linalg.norm(full)
+    np.testing.assert_array_equal(np.asarray(per_hop(z0, False)), np.asarray(per_hop(z0, True)))
+    assert float(o["final_x"][0]) == pytest.approx(float(per_hop(z0, True)[0].sum()), abs=1e-12)
+
+
+def test_the_last_hop_is_timed_until_the_robot_is_at_rest():
+    """With ``final_band`` the last hop's time ends at the entry into it: there the robot is
+    inside the band, later than the entry into the looser capture band."""
+    seq = mh.stack_settings([S])
+    f = jax.jit(lambda s, b: mh.simulate_hops(P, s, final_band=b, t_after=mh.T_AFTER))
+    a, b = f(seq, mh.CaptureBand()), f(seq, mh.REST_BAND)
+    assert bool(a.captured[0]) and bool(b.captured[0])
+    assert float(b.t_hop[0]) > float(a.t_hop[0]) + 0.2
+    e, band = b.end, mh.REST_BAND
+    assert abs(float(e.q[0, 2]) - np.pi / 2) <= band.angle and abs(float(e.q[0, 3])) <= band.angle
+    assert np.all(np.abs(np.asarray(e.dq[0, 2:])) <= band.rate)
+    assert np.all(np.abs(np.asarray(e.dq[0, :2])) <= band.foot_rate)
+    np.testing.assert_array_equal(np.asarray(a.final.q), np.asarray(b.final.q))  # same motion
+
+
+def test_naive_hops_are_the_fewest_equal_table_hops():
+    """``naive_hops``: N = ceil(X / 0.7) equal hops, each the table row nearest X / N."""
+    L = np.array([r[0] for r in mh.LAUNCH_TABLE])
+    for x in np.linspace(0.3, 6.0, 58):
+        n, row = mh.naive_hops(float(x))
+        assert x / n <= mh.HOP_RANGE[1] + 1e-9 and (n == 1 or x / (n - 1) > mh.HOP_RANGE[1])
+        assert abs(L[row] - x / n) == pytest.approx(np.min(np.abs(L - x / n)), abs=1e-12)
+    assert mh.naive_hops(1.0) == (2, 2) and mh.naive_hops(2.1) == (3, 4)
+    with pytest.raises(ValueError, match="shortest row"):
+        mh.naive_hops(0.2)
+
+
+def _fake_plan(x, err, t, met=True, at_rest=True):
+    return mh.Plan(target_m=x, rows=(0.7, 0.5), hop_lengths=np.zeros(2), etas=np.zeros((2, 4)),
+                   poles=np.zeros(2), final_x_m=x + err, error_m=err, rebalanced=at_rest,
+                   captured=np.array([True, True]), t_hop=np.array([t / 2, t / 2]),
+                   total_time_s=t, achieved_lengths=np.zeros(2), xi=np.zeros(2),
+                   contact_lost_s=np.zeros(2), iterations=1, met=met, history=[],
+                   message="reached" if met else "best plan ends far")
+
+
+def test_compare_plans_counts_and_pairs_the_times():
+    """Counts, medians and the paired time ratio (only where both sequences end at rest), its
+    interval the distribution-free one of jaxbal.stats.median_interval."""
+    from jaxbal import stats
+
+    rng = np.random.default_rng(3)
+    xs = np.linspace(1, 3, 12)
+    t_p, t_n = rng.uniform(7, 15, 12), rng.uniform(9, 18, 12)
+    plans = [_fake_plan(x, 1e-4 * (i - 5), t, met=i != 3) for i, (x, t) in
+             enumerate(zip(xs, t_p, strict=True))]
+    naive = [_fake_plan(x, 0.05, t, met=False, at_rest=i % 4 != 0) for i, (x, t) in
+             enumerate(zip(xs, t_n, strict=True))]
+    s = mh.compare_plans(plans, naive)
+    both = np.array([i != 3 and i % 4 != 0 for i in range(12)])
+    assert s["reached"] == 11 and s["naive_at_rest"] == 9 and s["both_at_rest"] == both.sum()
+    ratio = t_p[both] / t_n[both]
+    assert s["time_ratio_median"] == pytest.approx(np.median(ratio))
+    assert s["time_ratio_median_interval"] == stats.median_interval(ratio)
+    assert s["naive_within_1cm"] == 0 and s["naive_fell"] == [xs[0], xs[4], xs[8]]
+    assert [d["target_m"] for d in s["not_reached"]] == [xs[3]]
+    assert s["median_abs_error_m"] == pytest.approx(np.median(np.abs(1e-4 * (np.arange(12) - 5))))
+    with pytest.raises(ValueError, match="same targets"):
+        mh.compare_plans(plans, naive[::-1])
+
+
+@pytest.mark.slow
+def test_a_batch_of_targets_is_reached_and_beats_the_naive_plan(tmp_path):
+    """``jaxbal hop-to --x-range 1 3 8``: every target at rest within 1 mm in at most 5 hops,
+    hop_to_batch.json and .png written; the naive plan ends farther off wherever it ends at
+    rest, and never sooner."""
+    import json
+
+    from jaxbal.cli import main
+
+    main(["hop-to", "--x-range", "1", "3", "8", "--out", str(tmp_path), "--quiet"])
+    rec = json.loads((tmp_path / "hop_to_batch.json").read_text())
+    s = rec["summary"]
+    assert s["reached"] == 8 and s["median_abs_error_m"] <= 1e-3
+    for p, q in zip(rec["plans"], rec["naive"], strict=True):
+        assert p["met"] and p["rebalanced"] and p["hops"] <= 5
+        assert abs(p["final_x_m"] - p["target_x_m"]) <= 1e-3
+        if q["rebalanced"] and all(h["captured"] for h in q["per_hop"][:-1]):
+            assert abs(q["error_m"]) > abs(p["error_m"])
+            assert q["total_time_s"] > p["total_time_s"]
+    assert (tmp_path / "hop_to_batch.png").stat().st_size > 0
+
+
 @pytest.mark.slow
 def test_hop_to_two_metres_ends_at_rest_within_a_centimetre(tmp_path):
     """``jaxbal hop-to --x 2.0 --out DIR``: at rest (rebalanced) within 1 cm of 2 m in at most

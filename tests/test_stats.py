@@ -113,6 +113,29 @@ def test_bootstrap_ratio_interval_agrees_with_scipys_percentile_bootstrap():
         stats.bootstrap_median_ratio_interval(num, [])
 
 
+@pytest.mark.parametrize("n", [6, 7, 10, 22, 29, 64, 101])
+def test_median_interval_is_scipys_quantile_test_interval(n):
+    x = np.random.default_rng(n).normal(size=n)
+    ref = ss.quantile_test(x, q=np.median(x), p=0.5).confidence_interval(0.95)
+    assert stats.median_interval(x) == (ref.low, ref.high)
+    ref = ss.quantile_test(x, q=np.median(x), p=0.5).confidence_interval(0.8)
+    assert stats.median_interval(x, 0.8) == (ref.low, ref.high)
+
+
+def test_median_interval_covers_at_least_its_level_and_refuses_bad_samples():
+    """Over 4000 samples of 20 exponential draws the interval holds the true median (ln 2) at
+    least 95 % of the time (exact coverage 95.9 %; binomial 99.9 % lower bound); a sample of 5
+    cannot reach 95 %, and the whole line is returned."""
+    rng = np.random.default_rng(0)
+    hits = sum(lo <= math.log(2) <= hi for lo, hi in
+               (stats.median_interval(rng.exponential(size=20)) for _ in range(4000)))
+    assert hits >= ss.binom.ppf(0.001, 4000, 1 - 2 * ss.binom.cdf(5, 20, 0.5))
+    assert stats.median_interval([1, 2, 3, 4, 5]) == (-math.inf, math.inf)
+    for bad in ([], [1.0, float("nan")]):
+        with pytest.raises(ValueError, match="finite"):
+            stats.median_interval(bad)
+
+
 def test_pareto_front_keeps_exactly_the_non_dominated_entries():
     """Against a brute-force check on random scores, and a hand-made case: an entry stays
     unless another is at least as good on both (higher success, shorter settling) and better

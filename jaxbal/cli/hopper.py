@@ -112,32 +112,63 @@ def _recheck(params, sim, eta, hop_length, pole) -> dict:
             "landing_capture_error_m": float(summ["landing_capture_error_m"])}
 
 
-def _hop_to(args) -> int:
+def _plan_record(pl) -> dict:
+    """A :class:`jaxbal.multihop.Plan` as the JSON record of ``hop_to.json``."""
     import numpy as np
 
+    return {"target_x_m": pl.target_m, "final_x_m": pl.final_x_m, "error_m": pl.error_m,
+            "rebalanced": pl.rebalanced, "hops": len(pl.rows), "total_time_s": pl.total_time_s,
+            "met": pl.met, "message": pl.message,
+            "per_hop": [{"table_row_m": row, "commanded_length_m": float(L),
+                         "launch_state": np.asarray(e).tolist(), "launch_pole": float(p),
+                         "hop_length_m": float(a), "time_s": float(t),
+                         "captured": bool(c), "landing_capture_error_m": float(xi),
+                         "contact_lost_in_launch_s": float(cl)}
+                        for row, L, e, p, a, t, c, xi, cl in zip(
+                            pl.rows, pl.hop_lengths, pl.etas, pl.poles, pl.achieved_lengths,
+                            pl.t_hop, pl.captured, pl.xi, pl.contact_lost_s, strict=True)],
+            "iterations": pl.iterations}
+
+
+def _targets(args) -> list:
+    """The targets of ``--x`` / ``--x-range``, each checked (one line naming a bad one)."""
+    import numpy as np
+
+    from jaxbal import multihop as mh
+
+    if (args.x is None) == (args.x_range is None):
+        raise ValueError("give the target(s) with --x X [X ...] or --x-range LO HI N (one of "
+                         "the two)")
+    if args.x is not None:
+        return [mh.check_target(x) for x in args.x]
+    lo, hi, n = args.x_range
+    lo, hi = mh.check_target(lo), mh.check_target(hi)
+    try:
+        nf = float(n)
+    except ValueError:
+        nf = float("nan")
+    if not (nf == int(nf) if np.isfinite(nf) else False) or not 1 <= nf <= 1024:
+        raise ValueError(f"--x-range N = {n!r} must be a whole number of targets from 1 to 1024")
+    if not lo <= hi:
+        raise ValueError(f"--x-range LO = {lo:g} m must not exceed HI = {hi:g} m")
+    return np.linspace(lo, hi, int(nf)).tolist()
+
+
+def _hop_to(args) -> int:
     import jaxbal  # noqa: F401
     from jaxbal import multihop as mh
     from jaxbal.io import check_out_dir, dumps, staged_dir
     from jaxbal.robots import hopper2d as hop
 
-    x = mh.check_target(args.x)            # one line naming the value, before any work
+    xs = _targets(args)                    # one line naming the value, before any work
     if args.out is not None:
         check_out_dir(args.out)
     params, _ = hop.load_params(args.config)
-    pl = mh.plan(params, x, tol=args.tol, progress=not args.quiet)
-    rec = {"target_x_m": pl.target_m, "final_x_m": pl.final_x_m, "error_m": pl.error_m,
-           "rebalanced": pl.rebalanced, "hops": len(pl.rows), "total_time_s": pl.total_time_s,
-           "met": pl.met, "tol_m": args.tol, "message": pl.message,
-           "per_hop": [{"table_row_m": row, "commanded_length_m": float(L),
-                        "launch_state": np.asarray(e).tolist(), "launch_pole": float(p),
-                        "hop_length_m": float(a), "time_s": float(t),
-                        "captured": bool(c), "landing_capture_error_m": float(xi),
-                        "contact_lost_in_launch_s": float(cl)}
-                       for row, L, e, p, a, t, c, xi, cl in zip(
-                           pl.rows, pl.hop_lengths, pl.etas, pl.poles, pl.achieved_lengths,
-                           pl.t_hop, pl.captured, pl.xi, pl.contact_lost_s, strict=True)],
-           "iterations": pl.iterations, "history": pl.history,
-           "capture_band": mh.CaptureBand()._asdict()}
+    if len(xs) > 1:
+        return _hop_to_batch(args, params, xs)
+    pl = mh.plan(params, xs[0], tol=args.tol, progress=not args.quiet)
+    rec = {**_plan_record(pl), "tol_m": args.tol, "history": pl.history,
+           "capture_band": mh.CaptureBand()._asdict(), "rest_band": mh.REST_BAND._asdict()}
     if args.out is not None:
         fig, gif = _sequence_figures(params, pl)
         with staged_dir(args.out) as stage:   # hop_to.json, .png, .gif together or not at all
@@ -152,6 +183,91 @@ def _hop_to(args) -> int:
     print(f"jaxbal hop-to: {pl.message}; best plan: {len(pl.rows)} hop(s) from the table rows "
           f"{list(pl.rows)}, final x {pl.final_x_m:.4f} m, rebalanced {pl.rebalanced}{where}")
     return 1
+
+
+def _hop_to_batch(args, params, xs) -> int:
+    """Several targets: the planner and the naive plan for each, ``hop_to_batch.json`` and
+    ``hop_to_batch.png``."""
+    import time
+
+    from jaxbal import multihop as mh
+    from jaxbal.io import dumps, staged_dir
+
+    t0 = time.perf_counter()
+    plans = mh.plan_batch(params, xs, tol=args.tol, progress=not args.quiet)
+    t_plan = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    naive = mh.naive_plan(params, xs, tol=args.tol, progress=not args.quiet)
+    t_naive = time.perf_counter() - t0
+    summary = mh.compare_plans(plans, naive, tol=args.tol)
+    rec = {"targets_m": xs, "tol_m": args.tol, "summary": summary,
+           "wall_time_s": {"planner": t_plan, "naive": t_naive},
+           "capture_band": mh.CaptureBand()._asdict(), "rest_band": mh.REST_BAND._asdict(),
+           "plans": [_plan_record(p) for p in plans],
+           "naive": [_plan_record(p) for p in naive]}
+    where = ""
+    if args.out is not None:
+        fig = _batch_figure(plans, naive, summary)
+        with staged_dir(args.out) as stage:   # hop_to_batch.json and .png together or not at all
+            (stage / "hop_to_batch.json").write_text(dumps(rec, indent=2))
+            fig.savefig(stage / "hop_to_batch.png", dpi=120, bbox_inches="tight")
+        where = f" -> {args.out}"
+    s = summary
+    print(f"jaxbal hop-to: {s['reached']} of {s['targets']} targets reached within "
+          f"{args.tol * 1e3:g} mm (median |error| {s['median_abs_error_m'] * 1e3:.2f} mm, "
+          f"median time {_fmt(s['median_total_time_s'], unit=' s')}); naive plan: "
+          f"{s['naive_at_rest']} at rest, median |error| "
+          f"{_fmt(s['naive_median_abs_error_m'], 1e3, '.1f', ' mm')}; time ratio planned/naive "
+          f"(both at rest, median) {_fmt(s.get('time_ratio_median'), spec='.3f')}; "
+          f"{t_plan:.0f} s{where}")
+    for p in plans:
+        if not p.met:
+            print(f"  {p.target_m:g} m: {p.message}")
+    return 0 if s["reached"] == s["targets"] else 1
+
+
+def _fmt(v, scale=1.0, spec=".2f", unit="") -> str:
+    """``v * scale`` formatted, or "none" where a summary has no value (no target qualified)."""
+    return "none" if v is None else f"{v * scale:{spec}}{unit}"
+
+
+def _batch_figure(plans, naive, summary):
+    """Final error and total time against the target, the planner's and the naive plan's."""
+    import matplotlib
+    import numpy as np
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = np.array([p.target_m for p in plans])
+    fig, axs = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    for pls, name, m in ((plans, "planned (refined, capture band)", "o"),
+                         (naive, "naive (equal table hops, full rebalance)", "s")):
+        err = np.array([abs(p.error_m) for p in pls]) * 1e3
+        rest = np.array([bool(np.all(p.captured[:-1]) and p.rebalanced) for p in pls])
+        t = np.array([p.total_time_s for p in pls])
+        for ok, face in ((rest, None), (~rest, "none")):
+            if np.any(ok):
+                kw = {"facecolors": face} if face else {}
+                lab = name if face is None else f"{name}: fell or never at rest"
+                axs[0].scatter(x[ok], np.maximum(err[ok], 1e-3), marker=m, s=18, label=lab,
+                               **kw, edgecolors=None if face is None else "grey")
+                if face is None:
+                    axs[1].scatter(x[ok], t[ok], marker=m, s=18, label=name)
+    axs[0].axhline(summary["tol_m"] * 1e3, color="k", ls="--", lw=0.8, label="tolerance")
+    axs[0].set_yscale("log")
+    axs[0].set_ylabel("|final x - target| (mm)")
+    axs[0].set_title(f"{summary['reached']} of {summary['targets']} targets reached; median "
+                     f"|error| {summary['median_abs_error_m'] * 1e3:.2f} mm (naive, at rest: "
+                     f"{_fmt(summary['naive_median_abs_error_m'], 1e3, '.0f', ' mm')}; "
+                     f"{summary['naive_at_rest']} at rest)", fontsize=10)
+    axs[1].set_ylabel("total time to rest (s)")
+    axs[1].set_xlabel("target x (m)")
+    for a in axs:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
 
 
 def _sequence_figures(params, pl):
@@ -222,8 +338,13 @@ def _sequence_figures(params, pl):
 def register(sub) -> None:
     p = sub.add_parser("hop-to",
                        help="plan and simulate hops from rest at x = 0 to rest at a target")
-    p.add_argument("--x", required=True, help="target foot position, m (0 < x <= 20)")
-    p.add_argument("--out", default=None, help="output folder (hop_to.json, .png, .gif)")
+    p.add_argument("--x", nargs="+", default=None,
+                   help="target foot position(s), m (0 < x <= 20); several: a batch")
+    p.add_argument("--x-range", nargs=3, default=None, metavar=("LO", "HI", "N"),
+                   help="a batch of N targets evenly spaced from LO to HI m")
+    p.add_argument("--out", default=None,
+                   help="output folder (one target: hop_to.json, .png, .gif; several: "
+                        "hop_to_batch.json, .png)")
     p.add_argument("--tol", type=positive_float, default=1e-3,
                    help="tolerance on the final position, m (1 mm)")
     p.add_argument("--config", default="hopper2d", help="hopper parameter file")

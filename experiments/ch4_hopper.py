@@ -7,7 +7,9 @@ the compliant ground (4.7)–(4.8); fig4.3–fig4.8 and ``hop.gif`` — a whole 
 launch state, and of the hop with the launch state found by the gradient search
 (:mod:`jaxbal.optimise.launch`), which the figures show; ``hop_sequence`` — three hops with
 the thesis's launch state chained by :func:`jaxbal.multihop.simulate_hops`, each launched from
-the capture band after the landing before it.
+the capture band after the landing before it; ``hop_to_batch`` — hops planned to eight targets
+in [1, 3] m (:func:`jaxbal.multihop.plan_batch`, one call) against the naive plan (equal table
+hops, full rebalance between them; ``jaxbal hop-to --x-range 1 3 64`` is the 64-target run).
 Run: ``python -m experiments.ch4_hopper --out DIR [--only IDS]``.
 """
 
@@ -37,7 +39,7 @@ from jaxbal.io import write_result  # noqa: E402
 from jaxbal.robots import hopper2d as hop  # noqa: E402
 
 CHAPTER = "Chapter 4: planar hopper"
-IDS = ["fig4.2", "hop", "hop_sequence"]
+IDS = ["fig4.2", "hop", "hop_sequence", "hop_to_batch"]
 RHO, OMEGA, POLE, T_FINAL = np.pi / 2, np.pi, 7.0, 6.0
 
 
@@ -538,6 +540,45 @@ def hop_sequence(out, n_hops=3):
     return m
 
 
+def hop_to_batch(out, n_targets=8, lo=1.0, hi=3.0):
+    """Hops to ``n_targets`` targets in [lo, hi] m, planned in one call, against the naive plan."""
+    from jaxbal import multihop as mh
+
+    P, _ = hop.load_params()
+    xs = np.linspace(lo, hi, n_targets)
+    t0 = time.perf_counter()
+    plans = mh.plan_batch(P, xs)
+    t_plan = time.perf_counter() - t0
+    naive = mh.naive_plan(P, xs)
+    s = mh.compare_plans(plans, naive)
+    fig = mh.batch_figure(plans, naive, s)
+    for p in plans:
+        if not p.met:
+            print(f"  hop_to_batch: {p.target_m:g} m not reached: {p.message}", file=sys.stderr)
+    m = {k: v for k, v in s.items() if k not in ("not_reached",)}
+    m.update({"not_reached": s["not_reached"], "planner_wall_time_s": t_plan,
+              "final_errors_mm": [p.error_m * 1e3 for p in plans],
+              "total_times_s": [p.total_time_s for p in plans],
+              "hops_per_target": [len(p.rows) for p in plans],
+              "naive_errors_mm": [q.error_m * 1e3 for q in naive],
+              "naive_total_times_s": [q.total_time_s for q in naive]})
+    band = mh.CaptureBand()
+    notes = (f"jaxbal.multihop.plan_batch: for each target the fewest hops from the launch-state "
+             "rows that chain, within 5 cm, then every hop's launch state and commanded length "
+             "refined together by Gauss-Newton through the whole sequence (tolerance 1 mm); "
+             f"each later launch from the capture band ({band.angle} rad, {band.rate} rad/s, "
+             f"{band.foot_rate} m/s, {band.settle} s after touch-down), the time counted until "
+             "the robot is at rest after the last hop (REST_BAND: 1 mrad, 3 mrad/s, 1 mm/s). "
+             "The naive plan: the fewest equal hops of at most 0.7 m, each the table row nearest "
+             "X/N, not refined, waiting for rest between hops. Time ratio: paired, on the "
+             "targets where both end at rest (median and its distribution-free 95 % interval).")
+    write_result(out, "hop_to_batch", "Hops to a batch of targets: planned against naive",
+                 fig=fig, data={"targets": xs}, metrics=m, chapter=CHAPTER, notes=notes,
+                 config={"targets_m": xs.tolist(), "tol_m": 1e-3, "band": band._asdict(),
+                         "rest_band": mh.REST_BAND._asdict(), "t_after": mh.T_AFTER})
+    return m
+
+
 def main(argv=None) -> int:
     args, ids = figure_args(__doc__, IDS, argv)
     for fid in ids:
@@ -548,6 +589,8 @@ def main(argv=None) -> int:
             hop_figures(args.out)
         elif fid == "hop_sequence":
             hop_sequence(args.out)
+        elif fid == "hop_to_batch":
+            hop_to_batch(args.out)
         print(f"  {fid}: {time.perf_counter() - t0:.1f} s", flush=True)
     return 0
 

@@ -36,7 +36,7 @@ __all__ = ["CaptureBand", "in_band", "SequenceRun", "simulate_hops", "stack_sett
            "LAUNCH_TABLE", "HOP_RANGE", "warm_start", "sequence_settings", "MAX_TARGET", "Plan",
            "check_target", "make_sequence_fn", "make_batch_fn", "chaining_rows", "choose_hops",
            "plan", "plan_batch", "REST_BAND", "T_AFTER", "naive_hops", "naive_plan",
-           "compare_plans"]
+           "compare_plans", "batch_figure"]
 
 
 class CaptureBand(NamedTuple):
@@ -720,3 +720,42 @@ def compare_plans(plans, naive, *, tol: float = 1e-3, level: float = 0.95) -> di
             "time_saving_median": float(1 - np.median(ratio))})
     return out
 
+
+def batch_figure(plans, naive, summary):
+    """Figure: final error and total time against the target, :func:`plan_batch`'s and
+    :func:`naive_plan`'s (hollow: the naive sequence fell or never came to rest). A
+    ``matplotlib.figure.Figure`` outside pyplot (no backend chosen, nothing left open)."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    x = np.array([p.target_m for p in plans])
+    fig = Figure(figsize=(8, 6.5))
+    axs = fig.subplots(2, 1, sharex=True)
+    for pls, name, m in ((plans, "planned (refined, capture band)", "o"),
+                         (naive, "naive (equal table hops, full rebalance)", "s")):
+        err = np.array([abs(p.error_m) for p in pls]) * 1e3
+        rest = np.array([bool(np.all(p.captured[:-1]) and p.rebalanced) for p in pls])
+        t = np.array([p.total_time_s for p in pls])
+        for ok, face in ((rest, None), (~rest, "none")):
+            if np.any(ok):
+                kw = {"facecolors": face} if face else {}
+                lab = name if face is None else f"{name.split(' ')[0]}: fell or never at rest"
+                axs[0].scatter(x[ok], np.maximum(err[ok], 1e-3), marker=m, s=18, label=lab,
+                               **kw, edgecolors=None if face is None else "grey")
+                if face is None:
+                    axs[1].scatter(x[ok], t[ok], marker=m, s=18, label=name)
+    axs[0].axhline(summary["tol_m"] * 1e3, color="k", ls="--", lw=0.8, label="tolerance")
+    axs[0].set_yscale("log")
+    axs[0].set_ylabel("|final x - target| (mm)")
+    ne = summary["naive_median_abs_error_m"]
+    axs[0].set_title(f"{summary['reached']} of {summary['targets']} targets reached; median "
+                     f"|error| {summary['median_abs_error_m'] * 1e3:.2f} mm (naive, at rest: "
+                     + ("none" if ne is None else f"{ne * 1e3:.0f} mm")
+                     + f"; {summary['naive_at_rest']} at rest)", fontsize=10)
+    axs[1].set_ylabel("total time to rest (s)")
+    axs[1].set_xlabel("target x (m)")
+    for a in axs:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    return fig

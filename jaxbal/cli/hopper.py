@@ -207,7 +207,7 @@ def _hop_to_batch(args, params, xs) -> int:
            "naive": [_plan_record(p) for p in naive]}
     where = ""
     if args.out is not None:
-        fig = _batch_figure(plans, naive, summary)
+        fig = mh.batch_figure(plans, naive, summary)
         with staged_dir(args.out) as stage:   # hop_to_batch.json and .png together or not at all
             (stage / "hop_to_batch.json").write_text(dumps(rec, indent=2))
             fig.savefig(stage / "hop_to_batch.png", dpi=120, bbox_inches="tight")
@@ -229,45 +229,6 @@ def _hop_to_batch(args, params, xs) -> int:
 def _fmt(v, scale=1.0, spec=".2f", unit="") -> str:
     """``v * scale`` formatted, or "none" where a summary has no value (no target qualified)."""
     return "none" if v is None else f"{v * scale:{spec}}{unit}"
-
-
-def _batch_figure(plans, naive, summary):
-    """Final error and total time against the target, the planner's and the naive plan's."""
-    import matplotlib
-    import numpy as np
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    x = np.array([p.target_m for p in plans])
-    fig, axs = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
-    for pls, name, m in ((plans, "planned (refined, capture band)", "o"),
-                         (naive, "naive (equal table hops, full rebalance)", "s")):
-        err = np.array([abs(p.error_m) for p in pls]) * 1e3
-        rest = np.array([bool(np.all(p.captured[:-1]) and p.rebalanced) for p in pls])
-        t = np.array([p.total_time_s for p in pls])
-        for ok, face in ((rest, None), (~rest, "none")):
-            if np.any(ok):
-                kw = {"facecolors": face} if face else {}
-                lab = name if face is None else f"{name}: fell or never at rest"
-                axs[0].scatter(x[ok], np.maximum(err[ok], 1e-3), marker=m, s=18, label=lab,
-                               **kw, edgecolors=None if face is None else "grey")
-                if face is None:
-                    axs[1].scatter(x[ok], t[ok], marker=m, s=18, label=name)
-    axs[0].axhline(summary["tol_m"] * 1e3, color="k", ls="--", lw=0.8, label="tolerance")
-    axs[0].set_yscale("log")
-    axs[0].set_ylabel("|final x - target| (mm)")
-    axs[0].set_title(f"{summary['reached']} of {summary['targets']} targets reached; median "
-                     f"|error| {summary['median_abs_error_m'] * 1e3:.2f} mm (naive, at rest: "
-                     f"{_fmt(summary['naive_median_abs_error_m'], 1e3, '.0f', ' mm')}; "
-                     f"{summary['naive_at_rest']} at rest)", fontsize=10)
-    axs[1].set_ylabel("total time to rest (s)")
-    axs[1].set_xlabel("target x (m)")
-    for a in axs:
-        a.grid(alpha=0.3)
-        a.legend(fontsize=7)
-    fig.tight_layout()
-    return fig
 
 
 def _sequence_figures(params, pl):

@@ -57,7 +57,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from jaxbal.config import ConfigError, Field, read_toml, validate_table
-from jaxbal.integrate import Trajectory, tree_isfinite
+from jaxbal.integrate import Trajectory, sampled_rollout
 from jaxbal.robots import balancer2d as b2d
 
 __all__ = [
@@ -540,9 +540,9 @@ def hardware_rollout(
 ) -> HardwareRun:
     """The sampled-data loop of Fig. 3.6: ``ctrl`` every ``hw.period``, held, plant substeps.
 
-    Like :func:`jaxbal.integrate.sampled_rollout` (same zero-order hold and divergence flag),
-    but the plant substep is :func:`plant_step` (ETDRK4, exact current decay) and the run also
-    returns actuator statistics over every substep. Saved samples are the states at the
+    :func:`jaxbal.integrate.sampled_rollout` (its zero-order hold and divergence flag) with
+    the plant substep :func:`plant_step` (ETDRK4, exact current decay), the inputs recorded with
+    the motor's voltage and torque, and actuator statistics accumulated over every substep. Saved samples are the states at the
     sampling instants ``0, save_every, ...`` and the end, with the inputs computed there (a
     horizon that ``save_every`` does not divide is simulated in full, its end saved).
     """
@@ -553,63 +553,34 @@ def hardware_rollout(
     if not isinstance(n_substeps, int) or n_substeps < 1:
         raise ValueError(f"n_substeps must be a positive integer, got {n_substeps!r}")
     t0 = jnp.asarray(t0, dtype=jnp.result_type(float))
-    period = jnp.asarray(hw.period, dtype=t0.dtype)
-    h = period / n_substeps
 
-    def record(x, u, tau_d):
-        _, aux = plant_rhs(plant, hw, chain, x, u)
-        return {"tau_d": tau_d, "u": u, "V": aux["V"], "tau": aux["tau"]}
-
-    def period_step(carry, k):
-        x, c, ok, t_bad, st = carry
-        t = t0 + k * period
+    def controller(t, x, c, args):
         u, c, tau_d = ctrl(t, x, c)
-        rec = record(x, u, tau_d)
+        return (u, tau_d), c            # held: the servo input, and the law's torque recorded
 
-        def sub(carry_s, j):
-            xs, st = carry_s
-            _, aux = plant_rhs(plant, hw, chain, xs, u)
-            st = RunStats(v_max=jnp.maximum(st.v_max, jnp.abs(aux["V"])),
-                          v_cmd_max=jnp.maximum(st.v_cmd_max, jnp.abs(aux["V_cmd"])),
-                          sat_fraction=st.sat_fraction
-                          + (jnp.abs(aux["V_cmd"]) > hw.V_max).astype(st.sat_fraction.dtype),
-                          tau_max=jnp.maximum(st.tau_max, jnp.abs(aux["tau"])))
-            return (plant_step(plant, hw, chain, t + j * h, xs, u, h), st), None
+    def substep(t, x, held, h, args):
+        return plant_step(plant, hw, chain, t, x, held[0], h)
 
-        (x, st), _ = lax.scan(sub, (x, st), jnp.arange(n_substeps))
-        ok_new = ok & tree_isfinite(x, bound) & jnp.all(jnp.isfinite(u))
-        t_bad = jnp.where(ok & ~ok_new, t + period, t_bad)
-        return (x, c, ok_new, t_bad, st), rec
+    def observe(t, x, held, args):
+        _, aux = plant_rhs(plant, hw, chain, x, held[0])
+        return {"tau_d": held[1], "u": held[0], "V": aux["V"], "tau": aux["tau"]}
 
-    def segment(carry, j, length=save_every):
-        x_start = carry[0]
-        idx = j * save_every + jnp.arange(length)
-        carry, recs = lax.scan(period_step, carry, idx)
-        return carry, (x_start, jax.tree_util.tree_map(lambda a: a[0], recs))
+    def stats(st, t, x, held, args):
+        _, aux = plant_rhs(plant, hw, chain, x, held[0])
+        return RunStats(v_max=jnp.maximum(st.v_max, jnp.abs(aux["V"])),
+                        v_cmd_max=jnp.maximum(st.v_cmd_max, jnp.abs(aux["V_cmd"])),
+                        sat_fraction=st.sat_fraction
+                        + (jnp.abs(aux["V_cmd"]) > hw.V_max).astype(st.sat_fraction.dtype),
+                        tau_max=jnp.maximum(st.tau_max, jnp.abs(aux["tau"])))
 
     z = jnp.zeros((), t0.dtype)
     st0 = RunStats(v_max=z, v_cmd_max=z, sat_fraction=z, tau_max=z)
-    ok0 = tree_isfinite(x0, bound)
-    carry0 = (x0, c0, ok0, jnp.where(ok0, jnp.inf, t0), st0)
-    n_out, rem = divmod(n_periods, save_every)
-    carry, (xs, recs) = lax.scan(segment, carry0, jnp.arange(n_out))
-    if rem:  # the periods after the last whole segment; its start is saved, then the end
-        carry, (x_tail, rec_tail) = segment(carry, n_out, length=rem)
-        add = lambda a, b: jnp.concatenate([a, b[None]], axis=0)  # noqa: E731
-        xs = jax.tree_util.tree_map(add, xs, x_tail)
-        recs = jax.tree_util.tree_map(add, recs, rec_tail)
-    x_end, c_end, ok, t_bad, st = carry
-    t_end = t0 + n_periods * period
-    u_end, _, tau_end = ctrl(t_end, x_end, c_end)
-    rec_end = record(x_end, u_end, tau_end)
-    cat = lambda a, b: jnp.concatenate([a, b[None]], axis=0)  # noqa: E731
-    ys = jax.tree_util.tree_map(cat, xs, x_end)
-    us = jax.tree_util.tree_map(cat, recs, rec_end)
-    ts = t0 + period * save_every * jnp.arange(n_out + 1)
-    if rem:
-        ts = jnp.concatenate([ts, t_end[None]])
-    st = st._replace(sat_fraction=st.sat_fraction / (n_periods * n_substeps))
-    return HardwareRun(traj=Trajectory(ts=ts, ys=ys, us=us, diverged=~ok, t_diverged=t_bad),
+    traj = sampled_rollout(None, controller, x0, c0, period=hw.period, n_substeps=n_substeps,
+                           n_periods=n_periods, t0=t0, save_every=save_every, bound=bound,
+                           substep=substep, observe=observe, accumulate=(st0, stats))
+    st = traj.acc._replace(sat_fraction=traj.acc.sat_fraction / (n_periods * n_substeps))
+    return HardwareRun(traj=Trajectory(ts=traj.ts, ys=traj.ys, us=traj.us,
+                                       diverged=traj.diverged, t_diverged=traj.t_diverged),
                        stats=st)
 
 

@@ -10,7 +10,11 @@ Two entry points:
   and keeps every ``save_every``-th state, and the final one.
 * :func:`sampled_rollout` runs a sampled-data loop: a discrete controller is evaluated once per
   ``period`` (e.g. 1 kHz); its output is held constant (zero-order hold) while the plant takes
-  ``n_substeps`` RK4 steps of size ``period / n_substeps``.
+  ``n_substeps`` RK4 steps of size ``period / n_substeps`` (or steps of another method,
+  ``substep=``, with a per-substep accumulator, ``accumulate=``: the hardware chain's ETDRK4
+  and actuator statistics, :mod:`jaxbal.hardware`).
+* :func:`rollout_steps` takes RK4 steps of the given sizes (a graded grid: the impact of
+  :mod:`jaxbal.restitution`).
 
 A horizon that is not a multiple of ``save_every`` is simulated in full: the last saved sample
 is the final state, closer to the one before it than ``save_every`` steps (``ts`` says when).
@@ -32,8 +36,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-__all__ = ["Trajectory", "rk4_step", "rollout", "sampled_rollout", "tree_isfinite",
-           "horizon_steps"]
+__all__ = ["Trajectory", "rk4_step", "rollout", "rollout_steps", "sampled_rollout",
+           "tree_isfinite", "horizon_steps"]
 
 PyTree = Any
 
@@ -51,6 +55,7 @@ class Trajectory(NamedTuple):
         cs: for :func:`sampled_rollout` with ``save_controller=True``, the controller state at
             each saved instant (before the controller runs there); otherwise ``None``.
         c_final: for :func:`sampled_rollout`, the controller state at the end.
+        acc: for :func:`sampled_rollout` with ``accumulate``, the accumulator at the end.
     """
 
     ts: jax.Array
@@ -60,6 +65,7 @@ class Trajectory(NamedTuple):
     t_diverged: jax.Array
     cs: PyTree = None
     c_final: PyTree = None
+    acc: PyTree = None
 
     @property
     def y_final(self) -> PyTree:
@@ -217,6 +223,25 @@ def rollout(
     return Trajectory(ts=ts, ys=_stack0(y0, ys), us=None, diverged=~ok, t_diverged=t_bad)
 
 
+def rollout_steps(f: Callable, y0: PyTree, hs, *, t0: float = 0.0, args: Any = None):
+    """RK4 steps of the sizes ``hs`` (a 1-D array, may be traced) from ``y0`` at ``t0``.
+
+    :func:`rollout` takes one fixed step; a graded grid (small steps where the solution changes
+    fast, e.g. at first contact) needs the sizes given. Returns ``(ts, ys)``: the ``len(hs) + 1``
+    times and every state (leading axis), ``y0`` first.
+    """
+    hs = jnp.asarray(hs)
+
+    def step(carry, h):
+        t, y = carry
+        y = rk4_step(f, t, y, h, args)
+        return (t + h, y), (t + h, y)
+
+    t0 = jnp.asarray(t0, hs.dtype)
+    _, (ts, ys) = lax.scan(step, (t0, y0), hs)
+    return jnp.concatenate([t0[None], ts]), _stack0(y0, ys)
+
+
 def sampled_rollout(
     plant: Callable,
     controller: Callable,
@@ -233,6 +258,9 @@ def sampled_rollout(
     bound: float = float("inf"),
     save_controller: bool = False,
     first_period: int = 0,
+    substep: Callable | None = None,
+    observe: Callable | None = None,
+    accumulate: tuple | None = None,
 ) -> Trajectory:
     """Sampled-data closed loop: discrete controller with zero-order hold, RK4 plant substeps.
 
@@ -260,6 +288,13 @@ def sampled_rollout(
             1``, with ``x0, c0`` the states at the first of them. A run split in two at instant
             ``K`` (the second part with ``first_period=K`` and the first part's final states)
             evaluates the same instants as one run.
+        substep: ``substep(t, x, u, h, args) -> x`` advances the plant by one substep of size
+            ``h`` from ``t`` under the held ``u`` (default: one RK4 step of ``plant``, which is
+            then unused and may be ``None``).
+        observe: ``observe(t, x, u, args)``, what is recorded in ``us`` at each saved instant
+            (default the control ``u`` itself).
+        accumulate: ``(a0, fn)``: ``a = fn(a, t, x, u, args)`` at the start of every substep, from
+            ``a0``; the final value is the trajectory's ``acc`` (e.g. a running maximum).
 
     Returns:
         A :class:`Trajectory` with ``n_periods // save_every + 1`` samples (one more, the
@@ -276,18 +311,31 @@ def sampled_rollout(
     period = jnp.asarray(period, dtype=t0.dtype)
     h = period / n_substeps
 
+    if substep is None:
+        def substep(t, x, u, h, args):
+            return rk4_step(lambda tt, xx, _: plant(tt, xx, u, args), t, x, h)
+    if observe is None:
+        def observe(t, x, u, args):
+            return u
+    acc_fn = None if accumulate is None else accumulate[1]
+
     def period_step(carry, k):
-        x, c, ok, t_bad = carry
+        x, c, ok, t_bad, a = carry
         t = t0 + k * period
         u, c = controller(t, x, c, args)
+        rec = observe(t, x, u, args)
 
-        def sub(x, i):
-            return rk4_step(lambda tt, xx, _: plant(tt, xx, u, args), t + i * h, x, h), None
+        def sub(xa, i):
+            x, a = xa
+            ti = t + i * h
+            if acc_fn is not None:
+                a = acc_fn(a, ti, x, u, args)
+            return (substep(ti, x, u, h, args), a), None
 
-        x, _ = lax.scan(sub, x, jnp.arange(n_substeps))
+        (x, a), _ = lax.scan(sub, (x, a), jnp.arange(n_substeps))
         ok_new = ok & tree_isfinite(x, bound) & tree_isfinite(u)
         t_bad = jnp.where(ok & ~ok_new, t + period, t_bad)
-        return (x, c, ok_new, t_bad), u
+        return (x, c, ok_new, t_bad, a), rec
 
     def make_segment(length):
         def segment(carry, j):
@@ -306,17 +354,19 @@ def sampled_rollout(
     segment = make_segment(save_every)
 
     ok0 = tree_isfinite(x0, bound)
-    carry0 = (x0, c0, ok0, jnp.where(ok0, jnp.inf, t0))
+    a0 = None if accumulate is None else accumulate[0]
+    carry0 = (x0, c0, ok0, jnp.where(ok0, jnp.inf, t0), a0)
     carry, outs = lax.scan(segment, carry0, jnp.arange(n_out))
     if rem:  # the periods after the last whole segment, then the final state saved
         carry, tail = make_segment(rem)(carry, n_out)
         outs = _append(outs, tail)
-    x_end, c_end, ok, t_bad = carry
+    x_end, c_end, ok, t_bad, a_end = carry
     xs, us = outs[0], outs[1]
     cs = _stack0(c0, outs[2]) if save_controller else None
     t_end = t0 + (first_period + n_periods) * period
     u_end, _ = controller(t_end, x_end, c_end, args)
-    us = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]], axis=0), us, u_end)
+    rec_end = observe(t_end, x_end, u_end, args)
+    us = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]], axis=0), us, rec_end)
     ts = _sample_times(t0, period, n_out, save_every, rem, first_period)
     return Trajectory(ts=ts, ys=_stack0(x0, xs), us=us, diverged=~ok, t_diverged=t_bad, cs=cs,
-                      c_final=c_end)
+                      c_final=c_end, acc=a_end)

@@ -60,7 +60,7 @@ from jaxbal.contact import (
     pair_stiffness,
     sphere_mass,
 )
-from jaxbal.integrate import rk4_step, rollout
+from jaxbal.integrate import rk4_step, rollout, rollout_steps
 
 __all__ = [
     "STEPS_PER_CONTACT",
@@ -142,25 +142,6 @@ def _graded_steps(steps: int, horizon: float, grade: int, levels: int) -> np.nda
     return np.concatenate(hs)
 
 
-def _variable_rollout(f, y0, hs, args):
-    """RK4 (:func:`jaxbal.integrate.rk4_step`) over a given sequence of step sizes ``hs``.
-
-    ``rollout`` takes a fixed step; the impact needs a graded grid at first touch, so this scans
-    the same RK4 step over the array of sizes. Returns the times and every state.
-    """
-
-    def step(carry, h):
-        t, y = carry
-        y = rk4_step(f, t, y, h, args)
-        return (t + h, y), (t + h, y)
-
-    t0 = jnp.zeros_like(hs[0])
-    _, (ts, ys) = jax.lax.scan(step, (t0, y0), hs)
-    ts = jnp.concatenate([t0[None], ts])
-    ys = jnp.concatenate([y0[None], ys])
-    return ts, ys
-
-
 def _impact_one(law, clamp, steps, horizon, v, k, d, m, grade, levels, refine):
     n_exp = elastic_exponent(law)
     tc = elastic_contact_time(k, m, v, n_exp)
@@ -177,7 +158,7 @@ def _impact_one(law, clamp, steps, horizon, v, k, d, m, grade, levels, refine):
     # which limits RK4 to order 1.5 on a uniform grid; refining geometrically towards t = 0
     # removes that error (see the convergence study)
     hs = dt * jnp.asarray(_graded_steps(steps, horizon, grade, levels))
-    ts, ys = _variable_rollout(f, y0, hs, args)
+    ts, ys = rollout_steps(f, y0, hs, args=args)    # the graded grid
     diverged = ~jnp.all(jnp.isfinite(ys))
     # the step in which the force drops to zero is re-integrated with `refine` substeps, twice
     # nested (the force has a kink there, or a jump for the sticky linear law)

@@ -179,3 +179,52 @@ def test_keep_leaves_values_and_derivatives_unchanged():
     np.testing.assert_allclose(jax.jacfwd(f)(x), jnp.cos(x) + 2 * x, rtol=1e-15)
     bad = keep((x,), x.at[0].set(jnp.inf))[0]
     assert bool(jnp.isnan(bad[0])) and bool(jnp.all(bad[1:] == x[1:]))  # a diverged state shows
+
+
+def test_sampled_rollout_hooks_default_to_rk4_and_record_what_is_asked():
+    """``substep`` given as the RK4 step is the default loop bit for bit; ``observe`` records
+    a function of the state and control at the saved instants; ``accumulate`` runs once per
+    substep (a count) and can carry a running maximum that bounds every saved sample."""
+    from jaxbal.integrate import rk4_step, sampled_rollout
+
+    def plant(t, x, u, a):
+        return jnp.stack([x[1], -x[0] - 0.1 * x[1] + u])
+
+    def ctrl(t, x, c, a):
+        return -2.0 * x[0], c + 1
+
+    kw = dict(period=1e-2, n_substeps=4, n_periods=103, save_every=10)
+    x0 = jnp.array([1.0, 0.0])
+    base = sampled_rollout(plant, ctrl, x0, 0, **kw)
+    same = sampled_rollout(None, ctrl, x0, 0, **kw, substep=lambda t, x, u, h, a: rk4_step(
+        lambda tt, xx, _: plant(tt, xx, u, a), t, x, h))
+    np.testing.assert_array_equal(np.asarray(same.ys), np.asarray(base.ys))
+    np.testing.assert_array_equal(np.asarray(same.us), np.asarray(base.us))
+    obs = sampled_rollout(plant, ctrl, x0, 0, **kw, observe=lambda t, x, u, a: (t, x[0] * u),
+                          accumulate=((jnp.zeros(()), jnp.zeros(())), lambda acc, t, x, u, a: (
+                              acc[0] + 1, jnp.maximum(acc[1], jnp.abs(x[0])))))
+    np.testing.assert_allclose(np.asarray(obs.us[0]), np.asarray(base.ts), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(obs.us[1]), np.asarray(base.ys[:, 0] * base.us),
+                               rtol=1e-12)
+    assert float(obs.acc[0]) == 103 * 4
+    assert float(obs.acc[1]) >= float(np.max(np.abs(np.asarray(base.ys[:-1, 0]))))
+
+
+def test_rollout_steps_is_rollout_on_equal_steps_and_fourth_order_on_a_graded_grid():
+    from jaxbal.integrate import rollout, rollout_steps
+
+    f = lambda t, y, a: -y * (1 + t)  # noqa: E731  (y = exp(-t - t^2/2))
+    y0 = jnp.array([1.0])
+    ts, ys = rollout_steps(f, y0, jnp.full(50, 0.02))
+    ref = rollout(f, y0, dt=0.02, n_steps=50)
+    np.testing.assert_allclose(np.asarray(ys), np.asarray(ref.ys), rtol=1e-14)
+    np.testing.assert_allclose(np.asarray(ts), np.asarray(ref.ts), atol=1e-14)
+    errs = []
+    for n in (8, 16, 32):
+        grid = np.geomspace(1, 8, n)
+        hs = jnp.asarray(grid / grid.sum())               # graded steps that add up to 1
+        ts, ys = rollout_steps(f, y0, hs)
+        assert float(ts[-1]) == pytest.approx(1.0, abs=1e-14)
+        errs.append(abs(float(ys[-1, 0]) - np.exp(-1.5)))
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(orders > 3.7), orders

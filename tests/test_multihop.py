@@ -207,8 +207,10 @@ def test_the_last_hop_is_timed_until_the_robot_is_at_rest():
     """With ``final_band`` the last hop's time ends at the entry into it: there the robot is
     inside the band, later than the entry into the looser capture band."""
     seq = mh.stack_settings([S])
-    f = jax.jit(lambda s, b: mh.simulate_hops(P, s, final_band=b, t_after=mh.T_AFTER))
-    a, b = f(seq, mh.CaptureBand()), f(seq, mh.REST_BAND)
+    def f(band):
+        return jax.jit(lambda s: mh.simulate_hops(P, s, final_band=band, t_after=mh.T_AFTER))(seq)
+
+    a, b = f(mh.CaptureBand()), f(mh.REST_BAND)
     assert bool(a.captured[0]) and bool(b.captured[0])
     assert float(b.t_hop[0]) > float(a.t_hop[0]) + 0.2
     e, band = b.end, mh.REST_BAND

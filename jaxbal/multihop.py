@@ -36,7 +36,7 @@ __all__ = ["CaptureBand", "in_band", "SequenceRun", "simulate_hops", "stack_sett
            "LAUNCH_TABLE", "HOP_RANGE", "warm_start", "sequence_settings", "MAX_TARGET", "Plan",
            "check_target", "make_sequence_fn", "make_batch_fn", "chaining_rows", "choose_hops",
            "plan", "plan_batch", "REST_BAND", "T_AFTER", "naive_hops", "naive_plan",
-           "compare_plans", "batch_figure"]
+           "compare_plans", "batch_figure", "finish_axes"]
 
 
 class CaptureBand(NamedTuple):
@@ -347,24 +347,26 @@ def make_batch_fn(params: hop.HopperParams, *, band: CaptureBand | None = None,
 
 
 def chaining_rows(params: hop.HopperParams, *, band: CaptureBand | None = None,
-                  t_after: float = T_AFTER, launch_duration="config"):
+                  t_after: float = T_AFTER, launch_duration="config", table=None):
     """The rows of :data:`LAUNCH_TABLE` that chain, and their displacement per hop.
 
     Each row runs twice in a row (one vmapped two-hop sequence per row), the second launched
     from ``band``. A row chains when the robot enters the band after the first hop and the
     second hop, launched from there, rebalances; its displacement is the first hop's final
     foot position (hop length plus slip). Returns ``[(row index, displacement m), ...]``.
+    ``table``: rows ``(L_H, eta^d, launch pole)`` (default :data:`LAUNCH_TABLE`).
     """
     import numpy as np
 
     band = CaptureBand() if band is None else band
-    seqs = [sequence_settings([np.asarray(e)] * 2, [L] * 2, [p] * 2) for L, e, p in LAUNCH_TABLE]
+    table = LAUNCH_TABLE if table is None else table
+    seqs = [sequence_settings([np.asarray(e)] * 2, [L] * 2, [p] * 2) for L, e, p in table]
     batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *seqs)
     r = jax.jit(jax.vmap(lambda s: simulate_hops(params, s, band=band, t_after=t_after,
                                                  launch_duration=launch_duration)))(batch)
     ok = np.asarray(r.captured[:, 0]) & np.asarray(r.summary["rebalanced"][:, 1])
     x1 = np.asarray(r.summary["final_foot_x_m"][:, 0])
-    return [(i, float(x1[i])) for i in range(len(LAUNCH_TABLE)) if ok[i]]
+    return [(i, float(x1[i])) for i in range(len(table)) if ok[i]]
 
 
 def choose_hops(displacements, target: float, *, slack: float = 0.05, max_hops: int = 40):
@@ -415,7 +417,7 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
                final_band: CaptureBand | None = REST_BAND, t_after: float = T_AFTER,
                launch_duration="config", tol: float = 1e-3, max_iter: int = 10,
                capture_band=(-0.03, 0.02), margin: float = 0.003, length_scale: float = 0.1,
-               progress: bool = False) -> list:
+               table=None, progress: bool = False) -> list:
     r"""Hops from rest at x = 0 to rest at each of ``targets`` (m); one :class:`Plan` each.
 
     1. The table's launch states that chain (:func:`chaining_rows`) and their displacement
@@ -458,9 +460,11 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
         if progress:
             print(f"hop-to: {msg}", flush=True)
 
-    disp = chaining_rows(params, band=band, t_after=t_after, launch_duration=launch_duration)
+    table = LAUNCH_TABLE if table is None else table
+    disp = chaining_rows(params, band=band, t_after=t_after, launch_duration=launch_duration,
+                         table=table)
     say("displacement per hop of the chaining table rows: "
-        + ", ".join(f"{LAUNCH_TABLE[r][0]} m -> {d:.4f} m" for r, d in disp))
+        + ", ".join(f"{table[r][0]} m -> {d:.4f} m" for r, d in disp))
     rows = []
     for x in xs:                    # every target planned, or one line naming those that cannot
         try:
@@ -477,9 +481,9 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
     hop_scale = np.concatenate([0.5 * np.abs(hi - lo), [length_scale]])
     plans: list = [None] * len(xs)
     for n, idx in _group([len(r) for r in rows]).items():
-        seqs = [sequence_settings([np.asarray(LAUNCH_TABLE[r][1]) for r in rows[i]],
-                                  [LAUNCH_TABLE[r][0] for r in rows[i]],
-                                  [LAUNCH_TABLE[r][2] for r in rows[i]]) for i in idx]
+        seqs = [sequence_settings([np.asarray(table[r][1]) for r in rows[i]],
+                                  [table[r][0] for r in rows[i]],
+                                  [table[r][2] for r in rows[i]]) for i in idx]
         cur = _batched(seqs)
         tgt = np.asarray([xs[i] for i in idx])
         hist: list = [[] for _ in idx]
@@ -548,7 +552,7 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
                     radius[b] *= 0.25
                     stop[b] |= radius[b] < 1e-4
         for b, i in enumerate(idx):
-            plans[i] = _make_plan(xs[i], [LAUNCH_TABLE[r][0] for r in rows[i]],
+            plans[i] = _make_plan(xs[i], [table[r][0] for r in rows[i]],
                                   jax.tree_util.tree_map(lambda a, b=b: a[b], cur),
                                   {k: v[b] for k, v in o.items()}, float(err[b]), bool(ok[b]),
                                   int(iters[b]), hist[b], tol, bool(stop[b]))
@@ -754,8 +758,13 @@ def batch_figure(plans, naive, summary):
                      + f"; {summary['naive_at_rest']} at rest)", fontsize=10)
     axs[1].set_ylabel("total time to rest (s)")
     axs[1].set_xlabel("target x (m)")
+    return finish_axes(fig, axs, fontsize=7)
+
+
+def finish_axes(fig, axs, fontsize=8):
+    """A light grid and a legend on every axis of ``fig``, then a tight layout; returns ``fig``."""
     for a in axs:
         a.grid(alpha=0.3)
-        a.legend(fontsize=7)
+        a.legend(fontsize=fontsize)
     fig.tight_layout()
     return fig

@@ -265,10 +265,7 @@ def _sequence_figures(params, pl):
         axs[1].axvline(t0, color="k", ls=":", lw=0.8)
     axs[1].set_xlabel("time (s); dotted: next launch (capture band entered)")
     axs[1].set_ylabel("x (m)")
-    for a in axs:
-        a.grid(alpha=0.3)
-        a.legend(fontsize=8)
-    fig.tight_layout()
+    mh.finish_axes(fig, axs)
     body = params.body
 
     def gif(path, fps=20):

@@ -33,7 +33,7 @@ from jaxbal.control import hopping as hc
 from jaxbal.robots import hopper2d as hop
 
 __all__ = ["CaptureBand", "in_band", "SequenceRun", "simulate_hops", "stack_settings",
-           "LAUNCH_TABLE", "HOP_RANGE", "warm_start", "sequence_settings", "MAX_TARGET", "Plan",
+           "LAUNCH_TABLE", "LAUNCH_TABLE_1S", "LAUNCH_TABLES", "launch_table", "HOP_RANGE", "warm_start", "sequence_settings", "MAX_TARGET", "Plan",
            "check_target", "make_sequence_fn", "make_batch_fn", "chaining_rows", "choose_hops",
            "plan", "plan_batch", "REST_BAND", "T_AFTER", "naive_hops", "naive_plan",
            "compare_plans", "batch_figure", "finish_axes"]
@@ -204,8 +204,35 @@ LAUNCH_TABLE = (
     (0.7, (1.94199, -1.63905, -4.59141, 7.50647), 20.0),
 )
 
+#: The same five rows for a launch of 1.0 s instead of the config's 1.6 s (the shortest launch
+#: of the launch-duration study, docs/hopper.md), found by the launch search
+#: (:func:`jaxbal.optimise.launch.search_launch` on ``make_hop_fn(launch_duration=1.0)``, 4
+#: starts from each row above; the 0.7 m row with seed 2, whose state also chains three times).
+#: The 0.4 m row is the closest rebalancing hop of its search (0.4022 m). Used by
+#: :func:`plan_batch` with ``launch_duration=1.0``.
+LAUNCH_TABLE_1S = (
+    (0.3, (2.04915, -1.41169, -4.14162, 7.23592), 6.312),
+    (0.4, (2.04087, -1.36261, -4.23275, 6.85965), 20.0),
+    (0.5, (1.99910, -1.37642, -4.32702, 7.25613), 20.0),
+    (0.6, (1.97921, -1.48522, -4.33826, 7.51665), 20.0),
+    (0.7, (1.95656, -1.54834, -4.62886, 7.89043), 20.0),
+)
+
+#: The launch-state table for each launch duration (s) the planner knows.
+LAUNCH_TABLES = {1.6: LAUNCH_TABLE, 1.0: LAUNCH_TABLE_1S}
+
 #: The commanded hop lengths the table covers (m).
 HOP_RANGE = (LAUNCH_TABLE[0][0], LAUNCH_TABLE[-1][0])
+
+
+def launch_table(launch_duration="config"):
+    """The launch-state table for a launch of ``launch_duration`` s ("config": the config's)."""
+    _, _, d = hopsim._step_defaults(None, None, launch_duration)
+    for k, table in LAUNCH_TABLES.items():
+        if d is not None and abs(float(d) - k) < 1e-9:
+            return table
+    raise ValueError(f"no launch-state table for a launch of {d} s (known: "
+                     f"{', '.join(f'{k:g} s' for k in LAUNCH_TABLES)}); pass table=")
 
 def warm_start(hop_length):
     """``(eta^d, launch pole)`` for a commanded hop length inside :data:`HOP_RANGE`, linearly
@@ -350,21 +377,22 @@ def chaining_rows(params: hop.HopperParams, *, band: CaptureBand | None = None,
                   t_after: float = T_AFTER, launch_duration="config", table=None):
     """The rows of :data:`LAUNCH_TABLE` that chain, and their displacement per hop.
 
-    Each row runs twice in a row (one vmapped two-hop sequence per row), the second launched
-    from ``band``. A row chains when the robot enters the band after the first hop and the
-    second hop, launched from there, rebalances; its displacement is the first hop's final
-    foot position (hop length plus slip). Returns ``[(row index, displacement m), ...]``.
+    Each row runs three times in a row (one vmapped three-hop sequence per row), each later
+    hop launched from ``band``. A row chains when the robot enters the band after the first
+    and the second hop and the third rebalances (a state at the edge of its rebalancing set
+    can pass two hops and fall on the third); its displacement is the first hop's final foot
+    position (hop length plus slip). Returns ``[(row index, displacement m), ...]``.
     ``table``: rows ``(L_H, eta^d, launch pole)`` (default :data:`LAUNCH_TABLE`).
     """
     import numpy as np
 
     band = CaptureBand() if band is None else band
     table = LAUNCH_TABLE if table is None else table
-    seqs = [sequence_settings([np.asarray(e)] * 2, [L] * 2, [p] * 2) for L, e, p in table]
+    seqs = [sequence_settings([np.asarray(e)] * 3, [L] * 3, [p] * 3) for L, e, p in table]
     batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *seqs)
     r = jax.jit(jax.vmap(lambda s: simulate_hops(params, s, band=band, t_after=t_after,
                                                  launch_duration=launch_duration)))(batch)
-    ok = np.asarray(r.captured[:, 0]) & np.asarray(r.summary["rebalanced"][:, 1])
+    ok = np.all(np.asarray(r.captured[:, :2]), axis=1) & np.asarray(r.summary["rebalanced"][:, 2])
     x1 = np.asarray(r.summary["final_foot_x_m"][:, 0])
     return [(i, float(x1[i])) for i in range(len(table)) if ok[i]]
 
@@ -437,6 +465,10 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
        hop captured and the last rebalanced. A target is done when ``|final x - target| <= tol`` with every hop
        captured and the last one rebalanced.
 
+    ``launch_duration`` (s, default the config's 1.6 s) and ``table`` (default
+    :func:`launch_table` of that duration): a 1.0-s launch (:data:`LAUNCH_TABLE_1S`) takes 0.6 s
+    less per hop (docs/hopper.md measures both).
+
     Each later launch starts from ``band`` (the capture band); the sequence's time runs until
     the robot is in ``final_band`` (default :data:`REST_BAND`, at rest) after the last hop.
     The torque limit holds by saturation inside the simulation; the loss of contact in each
@@ -460,7 +492,7 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
         if progress:
             print(f"hop-to: {msg}", flush=True)
 
-    table = LAUNCH_TABLE if table is None else table
+    table = launch_table(launch_duration) if table is None else table
     disp = chaining_rows(params, band=band, t_after=t_after, launch_duration=launch_duration,
                          table=table)
     say("displacement per hop of the chaining table rows: "

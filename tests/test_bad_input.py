@@ -218,6 +218,7 @@ CASES = [
     ("hop-to", "hop-to --x-range 3 1 4 --out {out}", "must not exceed"),
     ("hop-to", "hop-to --x 2 --x-range 1 3 4 --out {out}", "one of the two"),
     ("hop-to", "hop-to --out {out}", "one of the two"),
+    ("hop-to", "hop-to --x 2.0 --out {out} --launch-duration 1.2", "--launch-duration"),
     # optimise-launch
     *[("optimise-launch", f"optimise-launch --hop-length 0.4 --rounds 1 {a}", w)
       for a, w in OUT_CASES],

@@ -267,6 +267,19 @@ def test_compare_plans_counts_and_pairs_the_times():
 
 
 @pytest.mark.slow
+def test_every_row_of_the_one_second_table_chains_three_times():
+    """LAUNCH_TABLE_1S with a 1.0-s launch: every row's robot enters the band after its first
+    and second hops and rebalances after the third, each hop 0.6 s shorter in its launch; the
+    rows' displacements follow their commanded lengths (within 6 cm)."""
+    rows = mh.chaining_rows(P, launch_duration=1.0, table=mh.LAUNCH_TABLE_1S)
+    assert [r for r, _ in rows] == [0, 1, 2, 3, 4]
+    for r, d in rows:
+        assert abs(d - mh.LAUNCH_TABLE_1S[r][0]) < 0.06
+    with pytest.raises(ValueError, match="no launch-state table"):
+        mh.launch_table(1.2)
+
+
+@pytest.mark.slow
 def test_a_batch_of_targets_is_reached_and_beats_the_naive_plan(tmp_path):
     """``jaxbal hop-to --x-range 1 3 8``: every target at rest within 1 mm in at most 5 hops,
     hop_to_batch.json and .png written; the naive plan ends farther off wherever it ends at

@@ -154,6 +154,19 @@ def _targets(args) -> list:
     return np.linspace(lo, hi, int(nf)).tolist()
 
 
+def _launch(args):
+    """The planner's launch duration: ``--launch-duration`` or the config's."""
+    return "config" if args.launch_duration is None else args.launch_duration
+
+
+def _launch_s(args) -> float:
+    from jaxbal.robots import hopper2d as hop
+
+    if args is None or args.launch_duration is None:
+        return float(hop.simulation_settings()["launch_duration"])
+    return float(args.launch_duration)
+
+
 def _hop_to(args) -> int:
     import jaxbal  # noqa: F401
     from jaxbal import multihop as mh
@@ -166,8 +179,10 @@ def _hop_to(args) -> int:
     params, _ = hop.load_params(args.config)
     if len(xs) > 1:
         return _hop_to_batch(args, params, xs)
-    pl = mh.plan(params, xs[0], tol=args.tol, progress=not args.quiet)
-    rec = {**_plan_record(pl), "tol_m": args.tol, "history": pl.history,
+    pl = mh.plan(params, xs[0], tol=args.tol, progress=not args.quiet,
+                 launch_duration=_launch(args))
+    rec = {**_plan_record(pl), "tol_m": args.tol, "launch_duration_s": _launch_s(args),
+           "history": pl.history,
            "capture_band": mh.CaptureBand()._asdict(), "rest_band": mh.REST_BAND._asdict()}
     if args.out is not None:
         fig, gif = _sequence_figures(params, pl)
@@ -194,13 +209,15 @@ def _hop_to_batch(args, params, xs) -> int:
     from jaxbal.io import dumps, staged_dir
 
     t0 = time.perf_counter()
-    plans = mh.plan_batch(params, xs, tol=args.tol, progress=not args.quiet)
+    plans = mh.plan_batch(params, xs, tol=args.tol, progress=not args.quiet,
+                          launch_duration=_launch(args))
     t_plan = time.perf_counter() - t0
     t0 = time.perf_counter()
     naive = mh.naive_plan(params, xs, tol=args.tol, progress=not args.quiet)
     t_naive = time.perf_counter() - t0
     summary = mh.compare_plans(plans, naive, tol=args.tol)
-    rec = {"targets_m": xs, "tol_m": args.tol, "summary": summary,
+    rec = {"targets_m": xs, "tol_m": args.tol, "launch_duration_s": _launch_s(args),
+           "naive_launch_duration_s": _launch_s(None), "summary": summary,
            "wall_time_s": {"planner": t_plan, "naive": t_naive},
            "capture_band": mh.CaptureBand()._asdict(), "rest_band": mh.REST_BAND._asdict(),
            "plans": [_plan_record(p) for p in plans],
@@ -305,6 +322,9 @@ def register(sub) -> None:
                         "hop_to_batch.json, .png)")
     p.add_argument("--tol", type=positive_float, default=1e-3,
                    help="tolerance on the final position, m (1 mm)")
+    p.add_argument("--launch-duration", type=float, choices=(1.0, 1.6), default=None,
+                   help="launch of each hop, s: 1.6 (the config's, default) or 1.0 (its own "
+                        "launch-state table; 0.6 s less per hop)")
     p.add_argument("--config", default="hopper2d", help="hopper parameter file")
     p.set_defaults(func=_hop_to)
     p = sub.add_parser("optimise-launch",

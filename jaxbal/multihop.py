@@ -33,8 +33,8 @@ from jaxbal.control import hopping as hc
 from jaxbal.robots import hopper2d as hop
 
 __all__ = ["CaptureBand", "in_band", "SequenceRun", "simulate_hops", "stack_settings",
-           "LAUNCH_TABLE", "LAUNCH_TABLE_1S", "LAUNCH_TABLES", "launch_table", "HOP_RANGE", "warm_start", "sequence_settings", "MAX_TARGET", "Plan",
-           "check_target", "make_sequence_fn", "make_batch_fn", "chaining_rows", "choose_hops",
+           "LAUNCH_TABLE", "LAUNCH_TABLE_1S", "LAUNCH_TABLES", "launch_table", "HOP_RANGE",
+           "warm_start", "sequence_settings", "MAX_TARGET", "Plan", "check_target", "make_sequence_fn", "make_batch_fn", "chaining_rows", "choose_hops",
            "plan", "plan_batch", "REST_BAND", "T_AFTER", "naive_hops", "naive_plan",
            "compare_plans", "batch_figure", "finish_axes"]
 
@@ -138,7 +138,7 @@ def simulate_hops(params: hop.HopperParams, settings: hc.HopSettings, *,
     :data:`REST_BAND` to count the sequence until the robot is at rest). ``couple_starts=False``
     holds each hop's start state constant for differentiation (``lax.stop_gradient``; the values
     are unchanged): a derivative then only sees how a hop's own settings move it, the diagonal
-    blocks of the sequence's Jacobian (:func:`make_sequence_fn`).
+    blocks of the sequence's Jacobian (:func:`make_batch_fn`).
     """
     band = CaptureBand() if band is None else band
     final_band = band if final_band is None else final_band
@@ -233,6 +233,7 @@ def launch_table(launch_duration="config"):
             return table
     raise ValueError(f"no launch-state table for a launch of {d} s (known: "
                      f"{', '.join(f'{k:g} s' for k in LAUNCH_TABLES)}); pass table=")
+
 
 def warm_start(hop_length):
     """``(eta^d, launch pole)`` for a commanded hop length inside :data:`HOP_RANGE`, linearly

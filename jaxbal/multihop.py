@@ -729,7 +729,7 @@ def compare_plans(plans, naive, *, tol: float = 1e-3, level: float = 0.95) -> di
            "reached": int(met.sum()),
            "reached_interval": stats.clopper_pearson_interval(int(met.sum()), n, level),
            "median_abs_error_m": float(np.median(err)),
-           "max_abs_error_m_reached": float(err[met].max()) if met.any() else None,
+           "max_abs_error_reached_m": float(err[met].max()) if met.any() else None,
            "median_total_time_s": float(np.median(t[met])) if met.any() else None,
            "hops": {str(k): int(np.sum([len(p.rows) == k for p in plans]))
                     for k in sorted({len(p.rows) for p in plans})},

@@ -771,7 +771,7 @@ def batch_figure(plans, naive, summary):
     for pls, name, m in ((plans, "planned (refined, capture band)", "o"),
                          (naive, "naive (equal table hops, full rebalance)", "s")):
         err = np.array([abs(p.error_m) for p in pls]) * 1e3
-        rest = np.array([bool(np.all(p.captured[:-1]) and p.rebalanced) for p in pls])
+        rest = np.array([_at_rest(p) for p in pls])
         t = np.array([p.total_time_s for p in pls])
         for ok, face in ((rest, None), (~rest, "none")):
             if np.any(ok):

@@ -147,19 +147,15 @@ def _targets(args) -> list:
         nf = float(n)
     except ValueError:
         nf = float("nan")
-    if not (nf == int(nf) if np.isfinite(nf) else False) or not 1 <= nf <= 1024:
+    if not (np.isfinite(nf) and nf.is_integer() and 1 <= nf <= 1024):
         raise ValueError(f"--x-range N = {n!r} must be a whole number of targets from 1 to 1024")
     if not lo <= hi:
         raise ValueError(f"--x-range LO = {lo:g} m must not exceed HI = {hi:g} m")
     return np.linspace(lo, hi, int(nf)).tolist()
 
 
-def _launch(args):
-    """The planner's launch duration: ``--launch-duration`` or the config's."""
-    return "config" if args.launch_duration is None else args.launch_duration
-
-
 def _launch_s(args) -> float:
+    """The launch duration (s): ``--launch-duration``, or the config's (also for ``None``)."""
     from jaxbal.robots import hopper2d as hop
 
     if args is None or args.launch_duration is None:
@@ -180,7 +176,7 @@ def _hop_to(args) -> int:
     if len(xs) > 1:
         return _hop_to_batch(args, params, xs)
     pl = mh.plan(params, xs[0], tol=args.tol, progress=not args.quiet,
-                 launch_duration=_launch(args))
+                 launch_duration=_launch_s(args))
     rec = {**_plan_record(pl), "tol_m": args.tol, "launch_duration_s": _launch_s(args),
            "history": pl.history,
            "capture_band": mh.CaptureBand()._asdict(), "rest_band": mh.REST_BAND._asdict()}
@@ -210,7 +206,7 @@ def _hop_to_batch(args, params, xs) -> int:
 
     t0 = time.perf_counter()
     plans = mh.plan_batch(params, xs, tol=args.tol, progress=not args.quiet,
-                          launch_duration=_launch(args))
+                          launch_duration=_launch_s(args))
     t_plan = time.perf_counter() - t0
     t0 = time.perf_counter()
     naive = mh.naive_plan(params, xs, tol=args.tol, progress=not args.quiet)

@@ -560,12 +560,16 @@ def hop_to_batch(out, n_targets=8, lo=1.0, hi=3.0):
               "final_errors_mm": [p.error_m * 1e3 for p in plans],
               "total_times_s": [p.total_time_s for p in plans],
               "hops_per_target": [len(p.rows) for p in plans],
+              "launch_duration_s": [p.launch_duration_s for p in plans],
               "naive_errors_mm": [q.error_m * 1e3 for q in naive],
               "naive_total_times_s": [q.total_time_s for q in naive]})
     band = mh.CaptureBand()
     notes = (f"jaxbal.multihop.plan_batch: for each target the fewest hops from the launch-state "
              "rows that chain, within 5 cm, then every hop's launch state and commanded length "
-             "refined together by Gauss-Newton through the whole sequence (tolerance 1 mm); "
+             "refined together by Gauss-Newton through the whole sequence (tolerance 1 mm), "
+             f"each landing's capture error steered into {mh.QUICK_XI} m (the landings that "
+             "settle soonest); launches of 1.0 s (LAUNCH_TABLE_1S), then 1.6 s for the targets "
+             "not reached; "
              f"each later launch from the capture band ({band.angle} rad, {band.rate} rad/s, "
              f"{band.foot_rate} m/s, {band.settle} s after touch-down), the time counted until "
              "the robot is at rest after the last hop (REST_BAND: 1 mrad, 3 mrad/s, 1 mm/s). "
@@ -575,7 +579,9 @@ def hop_to_batch(out, n_targets=8, lo=1.0, hi=3.0):
     write_result(out, "hop_to_batch", "Hops to a batch of targets: planned against naive",
                  fig=fig, data={"targets": xs}, metrics=m, chapter=CHAPTER, notes=notes,
                  config={"targets_m": xs.tolist(), "tol_m": 1e-3, "band": band._asdict(),
-                         "rest_band": mh.REST_BAND._asdict(), "t_after": mh.T_AFTER})
+                         "rest_band": mh.REST_BAND._asdict(), "t_after": mh.T_AFTER,
+                         "launch_durations_s": list(mh.PLAN_LAUNCHES),
+                         "time_band_m": list(mh.QUICK_XI)})
     return m
 
 

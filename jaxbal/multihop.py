@@ -35,7 +35,7 @@ from jaxbal.robots import hopper2d as hop
 __all__ = ["CaptureBand", "in_band", "SequenceRun", "simulate_hops", "stack_settings",
            "LAUNCH_TABLE", "LAUNCH_TABLE_1S", "LAUNCH_TABLES", "launch_table", "HOP_RANGE",
            "warm_start", "sequence_settings", "MAX_TARGET", "Plan", "check_target", "make_sequence_fn", "make_batch_fn", "chaining_rows", "choose_hops",
-           "plan", "plan_batch", "REST_BAND", "T_AFTER", "naive_hops", "naive_plan",
+           "plan", "plan_batch", "REST_BAND", "QUICK_XI", "PLAN_LAUNCHES", "T_AFTER", "naive_hops", "naive_plan",
            "compare_plans", "batch_figure", "finish_axes"]
 
 
@@ -57,6 +57,12 @@ class CaptureBand(NamedTuple):
 #: :func:`plan_batch` and :func:`naive_plan` are timed until the robot is in it after the last
 #: hop; the naive plan also waits for it between hops.
 REST_BAND = CaptureBand(angle=0.001, rate=0.003, foot_rate=0.001, settle=1.0)
+
+#: The landing capture errors xi (m) into which :func:`plan_batch` steers every hop: those
+#: after which the robot comes to rest soonest, with either launch table, and all of which
+#: rebalance (``scripts/landing_time.py``; docs/hopper.md, "How long a landing takes to
+#: settle"). It lies inside the errors that rebalance (:func:`jaxbal.hopsim.landing_capture_error`).
+QUICK_XI = (-0.008, 0.004)
 
 #: Seconds simulated after each launch by the planners: enough for every hop of the table to
 #: reach :data:`REST_BAND` (the slowest took 4.4 s from its start with the 1.6-s launch).
@@ -204,18 +210,20 @@ LAUNCH_TABLE = (
     (0.7, (1.94199, -1.63905, -4.59141, 7.50647), 20.0),
 )
 
-#: The same five rows for a launch of 1.0 s instead of the config's 1.6 s (the shortest launch
-#: of the launch-duration study, docs/hopper.md), found by the launch search
-#: (:func:`jaxbal.optimise.launch.search_launch` on ``make_hop_fn(launch_duration=1.0)``, 4
-#: starts from each row above; the 0.7 m row with seed 2, whose state also chains three times).
-#: The 0.4 m row is the closest rebalancing hop of its search (0.4022 m). Used by
-#: :func:`plan_batch` with ``launch_duration=1.0``.
+#: Launch states for a launch of 1.0 s instead of the config's 1.6 s (the shortest launch of
+#: the launch-duration study, docs/hopper.md), for the five lengths of :data:`LAUNCH_TABLE`:
+#: ``python scripts/launch_table.py`` (results/launch_table_1s.json). Each is the launch
+#: search's state (:func:`jaxbal.optimise.launch.search_launch` on
+#: ``make_hop_fn(launch_duration=1.0)``, 4 starts from the row of :data:`LAUNCH_TABLE`, same
+#: pole) whose hop is within 1 mm of its length, lands with xi in (-6, +2) mm, inside
+#: :data:`QUICK_XI`, and chains three times. Used by :func:`plan_batch` with
+#: ``launch_duration=1.0``.
 LAUNCH_TABLE_1S = (
-    (0.3, (2.04915, -1.41169, -4.14162, 7.23592), 6.312),
-    (0.4, (2.04087, -1.36261, -4.23275, 6.85965), 20.0),
-    (0.5, (1.99910, -1.37642, -4.32702, 7.25613), 20.0),
-    (0.6, (1.97921, -1.48522, -4.33826, 7.51665), 20.0),
-    (0.7, (1.95656, -1.54834, -4.62886, 7.89043), 20.0),
+    (0.3, (2.073399135657934, -1.3441077158116808, -4.1526734339801346, 7.03054309682206), 6.312),
+    (0.4, (2.033513294051698, -1.3230002154240394, -4.209228654339292, 6.877723892461474), 20.0),
+    (0.5, (2.003864095427912, -1.368510287041555, -4.311707500743334, 7.252010085188453), 20.0),
+    (0.6, (2.0505631678170926, -1.59776643985652, -4.354929535839983, 7.160736822365618), 20.0),
+    (0.7, (1.9904866320469878, -1.587662511970346, -4.62512549869057, 7.818222399472691), 20.0),
 )
 
 #: The launch-state table for each launch duration (s) the planner knows.
@@ -283,6 +291,7 @@ class Plan(NamedTuple):
     met: bool
     history: list
     message: str
+    launch_duration_s: float    # the launch of every hop, s
 
 
 def check_target(x) -> float:
@@ -444,8 +453,9 @@ def _batched(settings_list):
 
 def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = None,
                final_band: CaptureBand | None = REST_BAND, t_after: float = T_AFTER,
-               launch_duration="config", tol: float = 1e-3, max_iter: int = 10,
-               capture_band=(-0.03, 0.02), margin: float = 0.003, length_scale: float = 0.1,
+               launch_duration="auto", tol: float = 1e-3, max_iter: int = 10,
+               capture_band=(-0.03, 0.02), time_band=QUICK_XI, time_weight: float = 0.3,
+               margin: float = 0.003, length_scale: float = 0.1,
                table=None, progress: bool = False) -> list:
     r"""Hops from rest at x = 0 to rest at each of ``targets`` (m); one :class:`Plan` each.
 
@@ -456,19 +466,26 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
     3. Every hop's launch state and commanded length ``z_k = (eta^d_k, L_H,k)`` refined
        together, for all targets with the same number of hops in one vmapped call per
        iteration: Gauss-Newton on ``r = (final x - target, distance of each xi_k from
-       capture_band)``, each xi within ``margin`` of the band's edge held there to first order.
+       capture_band, time_weight times its distance from time_band)``, each xi within
+       ``margin`` of a band's edge held there to first order. ``capture_band``: the landing
+       errors that rebalance; ``time_band`` (:data:`QUICK_XI`): those from which the robot
+       settles soonest, the total time's smooth part (band entries are instants; None: no
+       time term).
        The final position's derivative is ``sum_k d d_k / d z_k`` through each
        whole hop (:func:`make_batch_fn`, 5 tangents); the step is the minimum-norm one in
        ``z`` scaled by the thesis box and ``length_scale``
        (:func:`jaxbal.optimise.launch.gauss_newton_step`), within a trust region per target
        that doubles after an accepted step and shrinks fourfold after a refused one. A step is
-       accepted when it lowers the merit ``|r|`` and keeps every
-       hop captured and the last rebalanced. A target is done when ``|final x - target| <= tol`` with every hop
-       captured and the last one rebalanced.
+       accepted when it lowers the merit ``|r|``, keeps every hop captured and the last
+       rebalanced, and keeps a plan within ``tol`` there. A target is done when
+       ``|final x - target| <= tol`` with every hop captured, the last one rebalanced and
+       every xi in both bands (else after ``max_iter`` iterations).
 
-    ``launch_duration`` (s, default the config's 1.6 s) and ``table`` (default
-    :func:`launch_table` of that duration): a 1.0-s launch (:data:`LAUNCH_TABLE_1S`) takes 0.6 s
-    less per hop (docs/hopper.md measures both).
+    ``launch_duration``: the launch of every hop (s, or "config": the config's 1.6 s), with
+    ``table`` (default :func:`launch_table` of that duration); "auto" (default): the
+    durations of :data:`PLAN_LAUNCHES` in turn, each later one for the targets the earlier
+    ones did not reach (the 1.0-s launch, :data:`LAUNCH_TABLE_1S`, takes 0.6 s less per hop;
+    docs/hopper.md measures both). Each plan's ``launch_duration_s`` says which it used.
 
     Each later launch starts from ``band`` (the capture band); the sequence's time runs until
     the robot is in ``final_band`` (default :data:`REST_BAND`, at rest) after the last hop.
@@ -479,9 +496,20 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
     """
     import numpy as np
 
-    from jaxbal.optimise.launch import THESIS_BOX, gauss_newton_step
 
     band = CaptureBand() if band is None else band
+    bands = [("capture_band", capture_band, 1.0)]
+    if time_band is not None:
+        bands.append(("time_band", time_band, float(time_weight)))
+    for name, b, _ in bands:
+        if not (len(b) == 2 and float(b[0]) < float(b[1])):
+            raise ValueError(f"{name} = {b} must be (lo, hi) with lo < hi (m)")
+    if time_band is not None and not (capture_band[0] <= time_band[0]
+                                      and time_band[1] <= capture_band[1]):
+        raise ValueError(f"time_band = {time_band} must lie inside capture_band = "
+                         f"{capture_band}")
+    if not float(time_weight) >= 0:
+        raise ValueError(f"time_weight = {time_weight} must be >= 0")
     xs = [check_target(x) for x in np.atleast_1d(np.asarray(targets, dtype=object)).tolist()]
     if not xs:
         raise ValueError("no targets given")
@@ -493,6 +521,55 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
         if progress:
             print(f"hop-to: {msg}", flush=True)
 
+    if isinstance(launch_duration, str) and launch_duration == "auto":
+        if table is not None:
+            raise ValueError("table= is for one launch duration; pass launch_duration too")
+        durations = PLAN_LAUNCHES
+    else:
+        durations = (launch_duration,)
+    kw = dict(band=band, final_band=final_band, t_after=t_after, tol=tol, max_iter=max_iter,
+              bands=bands, margin=margin, length_scale=length_scale, table=table, say=say)
+    plans: list = [None] * len(xs)
+    todo = list(range(len(xs)))
+    for d in durations:
+        if not todo:
+            break
+        if len(durations) > 1:
+            say(f"{len(todo)} target(s) with a launch of {d:g} s")
+        got = _plan_with(params, [xs[i] for i in todo], launch_duration=d, **kw)
+        for i, p in zip(todo, got, strict=True):
+            if plans[i] is None or isinstance(plans[i], ValueError) or (
+                    not isinstance(p, ValueError) and _better(p, plans[i])):
+                plans[i] = p
+        todo = [i for i in todo if isinstance(plans[i], ValueError) or not plans[i].met]
+    bad = [(x, p) for x, p in zip(xs, plans, strict=True) if isinstance(p, ValueError)]
+    if bad:
+        raise ValueError(f"{len(bad)} of {len(xs)} targets cannot be planned; the first: "
+                         f"{bad[0][1]}")
+    return plans
+
+
+#: Launch durations (s) that :func:`plan_batch` tries in turn by default: the 1.0-s launch
+#: (0.6 s less per hop), then the config's 1.6 s for the targets it did not reach.
+PLAN_LAUNCHES = (1.0, 1.6)
+
+
+def _better(p: Plan, q: Plan) -> bool:
+    """Whether plan ``p`` is better than ``q``: met before not met, at rest before falling,
+    then the smaller final error."""
+    return (not p.met, not (p.rebalanced and _at_rest(p)), abs(p.error_m)) < \
+        (not q.met, not (q.rebalanced and _at_rest(q)), abs(q.error_m))
+
+
+def _plan_with(params, xs, *, launch_duration, table, band, final_band, t_after, tol, max_iter,
+               bands, margin, length_scale, say) -> list:
+    """:func:`plan_batch` for one launch duration: a :class:`Plan` per target, or the
+    ``ValueError`` saying why no hops of the table reach it."""
+    import numpy as np
+
+    from jaxbal.optimise.launch import THESIS_BOX, gauss_newton_step
+
+    d_s = float(hopsim._step_defaults(None, None, launch_duration)[2])
     table = launch_table(launch_duration) if table is None else table
     disp = chaining_rows(params, band=band, t_after=t_after, launch_duration=launch_duration,
                          table=table)
@@ -504,16 +581,14 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
             rows.append(choose_hops(disp, x))
         except ValueError as e:
             rows.append(e)
-    bad = [(x, r) for x, r in zip(xs, rows, strict=True) if isinstance(r, ValueError)]
-    if bad:
-        raise ValueError(f"{len(bad)} of {len(xs)} targets cannot be planned; the first: "
-                         f"{bad[0][1]}")
     fn = make_batch_fn(params, band=band, final_band=final_band, t_after=t_after,
                        launch_duration=launch_duration)
     lo, hi = THESIS_BOX
     hop_scale = np.concatenate([0.5 * np.abs(hi - lo), [length_scale]])
-    plans: list = [None] * len(xs)
-    for n, idx in _group([len(r) for r in rows]).items():
+    plans: list = [r if isinstance(r, ValueError) else None for r in rows]
+    for n, idx in _group([None if isinstance(r, ValueError) else len(r) for r in rows]).items():
+        if n is None:
+            continue
         seqs = [sequence_settings([np.asarray(table[r][1]) for r in rows[i]],
                                   [table[r][0] for r in rows[i]],
                                   [table[r][2] for r in rows[i]]) for i in idx]
@@ -528,8 +603,8 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
             err = o["final_x"] - tgt
             ok = np.all(o["captured"][:, :-1], axis=1) & o["rebalanced"]
             xi = o["xi"]
-            viol = xi - np.clip(xi, *capture_band)
-            r = np.concatenate([err[:, None], viol], axis=1)
+            r = np.concatenate([err[:, None]] + [w * (xi - np.clip(xi, *b))
+                                                 for _, b, w in bands], axis=1)
             for b in range(len(tgt)):
                 if kind[b] is not None:
                     hist[b].append({"step": kind[b], "final_x_m": float(o["final_x"][b]),
@@ -543,7 +618,7 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
         iters = np.zeros(len(idx), int)
         stop = np.zeros(len(idx), bool)
         for it in range(1, max_iter + 1):
-            done = (ok & (np.abs(err) <= tol)) | stop
+            done = (ok & (np.abs(err) <= tol) & np.all(r[:, 1:] == 0, axis=1)) | stop
             say(f"{n} hop(s), {len(idx)} target(s): iteration {it - 1}, "
                 f"{int(np.sum(ok & (np.abs(err) <= tol)))} within {tol * 1e3:g} mm, "
                 f"median |error| {np.median(np.abs(err)) * 1e3:.2f} mm")
@@ -553,14 +628,15 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
             length = np.array(cur.hop_length, float)
             kinds: list = [None] * len(idx)
             for b in np.flatnonzero(~done):
-                J = np.zeros((n + 1, 5 * n))
+                J = np.zeros((1 + n * len(bands), 5 * n))
                 J[0] = jac[b, 0].reshape(-1)
-                # xi outside the band, or within `margin` of its edge: its row (inside, with a
+                # xi outside a band, or within `margin` of its edge: its row (inside, with a
                 # zero residual: the step keeps that xi where it is to first order)
                 xb = o["xi"][b]
-                near = (xb < capture_band[0] + margin) | (xb > capture_band[1] - margin)
-                for k in np.flatnonzero(near):
-                    J[1 + k, 5 * k:5 * k + 5] = jac[b, 1, k]
+                for j, (_, (lo_b, hi_b), w) in enumerate(bands):
+                    near = (xb < lo_b + margin) | (xb > hi_b - margin)
+                    for k in np.flatnonzero(near):
+                        J[1 + j * n + k, 5 * k:5 * k + 5] = w * jac[b, 1, k]
                 if not np.all(np.isfinite(J)):
                     stop[b] = True      # a hop did not land within its horizon: no derivative
                     continue
@@ -575,7 +651,9 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
             for b in range(len(idx)):
                 if kinds[b] is None:
                     continue
-                if _merit(r2[b]) < _merit(r[b]) and (ok2[b] or not ok[b]):
+                met_b = ok[b] and abs(err[b]) <= tol       # a plan met stays met
+                if _merit(r2[b]) < _merit(r[b]) and (ok2[b] or not ok[b]) and (
+                        not met_b or (ok2[b] and abs(err2[b]) <= tol)):
                     cur = jax.tree_util.tree_map(lambda c, d, b=b: _set_row(c, d, b), cur, cand)
                     for k in o:
                         o[k][b] = o2[k][b]
@@ -588,7 +666,7 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
             plans[i] = _make_plan(xs[i], [table[r][0] for r in rows[i]],
                                   jax.tree_util.tree_map(lambda a, b=b: a[b], cur),
                                   {k: v[b] for k, v in o.items()}, float(err[b]), bool(ok[b]),
-                                  int(iters[b]), hist[b], tol, bool(stop[b]))
+                                  int(iters[b]), hist[b], tol, bool(stop[b]), d_s)
     return plans
 
 
@@ -607,7 +685,8 @@ def _set_row(c, d, b):
     return c
 
 
-def _make_plan(x, rows, settings, o, err, ok, iterations, history, tol, stopped) -> Plan:
+def _make_plan(x, rows, settings, o, err, ok, iterations, history, tol, stopped,
+               launch_duration_s) -> Plan:
     """A :class:`Plan` from one target's settings and outcome (``rows``: the table row, as its
     commanded length, each hop came from)."""
     import numpy as np
@@ -630,7 +709,8 @@ def _make_plan(x, rows, settings, o, err, ok, iterations, history, tol, stopped)
                 error_m=err, rebalanced=bool(o["rebalanced"]), captured=o["captured"],
                 t_hop=o["t_hop"], total_time_s=float(o["total_time"]),
                 achieved_lengths=o["hop_length"], xi=o["xi"], contact_lost_s=o["contact_lost"],
-                iterations=iterations, met=met, history=history, message=msg)
+                iterations=iterations, met=met, history=history, message=msg,
+                launch_duration_s=float(launch_duration_s))
 
 
 def plan(params: hop.HopperParams, target, **kw) -> Plan:
@@ -690,7 +770,8 @@ def naive_plan(params: hop.HopperParams, targets, *, t_after: float = T_AFTER,
             ok = bool(np.all(ob["captured"][:-1]) and ob["rebalanced"])
             plans[i] = _make_plan(xs[i], cur.hop_length[b],
                                   jax.tree_util.tree_map(lambda a, b=b: a[b], cur), ob, err, ok,
-                                  0, [], tol, False)
+                                  0, [], tol, False,
+                                  hopsim._step_defaults(None, None, launch_duration)[2])
     return plans
 
 
@@ -781,6 +862,13 @@ def batch_figure(plans, naive, summary):
                                **kw, edgecolors=None if face is None else "grey")
                 if face is None:
                     axs[1].scatter(x[ok], t[ok], marker=m, s=18, label=name)
+    ld = np.array([p.launch_duration_s for p in plans])
+    other = ld > ld.min() + 1e-9          # planned with a later launch of PLAN_LAUNCHES
+    if np.any(other):
+        t = np.array([p.total_time_s for p in plans])
+        axs[1].scatter(x[other], t[other], marker="o", s=70, facecolors="none",
+                       edgecolors="C3", label=f"planned with a {ld.max():g}-s launch "
+                       f"({ld.min():g} s did not reach it)")
     axs[0].axhline(summary["tol_m"] * 1e3, color="k", ls="--", lw=0.8, label="tolerance")
     axs[0].set_yscale("log")
     axs[0].set_ylabel("|final x - target| (mm)")

@@ -238,7 +238,7 @@ def _fake_plan(x, err, t, met=True, at_rest=True):
                    captured=np.array([True, True]), t_hop=np.array([t / 2, t / 2]),
                    total_time_s=t, achieved_lengths=np.zeros(2), xi=np.zeros(2),
                    contact_lost_s=np.zeros(2), iterations=1, met=met, history=[],
-                   message="reached" if met else "best plan ends far")
+                   message="reached" if met else "best plan ends far", launch_duration_s=1.0)
 
 
 def test_compare_plans_counts_and_pairs_the_times():
@@ -304,7 +304,8 @@ def test_a_batch_of_targets_is_reached_and_beats_the_naive_plan(tmp_path):
 @pytest.mark.slow
 def test_hop_to_two_metres_ends_at_rest_within_a_centimetre(tmp_path):
     """``jaxbal hop-to --x 2.0 --out DIR``: at rest (rebalanced) within 1 cm of 2 m in at most
-    5 hops, every hop captured (0.25 mm in 3 hops measured)."""
+    5 hops, every hop captured (0.35 mm in 3 hops measured), with the 1.0-s launch and every
+    landing's xi steered into QUICK_XI (to within the margin that holds it at the edge)."""
     import json
 
     from jaxbal.cli import main
@@ -314,5 +315,75 @@ def test_hop_to_two_metres_ends_at_rest_within_a_centimetre(tmp_path):
     assert rec["rebalanced"] and rec["hops"] <= 5
     assert abs(rec["final_x_m"] - 2.0) <= 0.01
     assert all(h["captured"] for h in rec["per_hop"][:-1])
+    assert rec["launch_duration_s"] == 1.0
+    lo, hi = mh.QUICK_XI
+    assert all(lo - 0.003 <= h["landing_capture_error_m"] <= hi + 0.003 for h in rec["per_hop"])
     assert (tmp_path / "hop_to.png").stat().st_size > 0
     assert (tmp_path / "hop_to.gif").stat().st_size > 0
+
+
+def test_plan_batch_falls_back_to_the_next_launch_for_targets_not_reached(monkeypatch):
+    """``launch_duration="auto"`` plans every target with the first launch of PLAN_LAUNCHES and
+    only the targets it did not reach with the next; the better plan of the two is kept (met
+    first, then the smaller error), and a target no table can plan is refused with why."""
+    calls = []
+
+    def fake(params, xs, *, launch_duration, **kw):
+        calls.append((launch_duration, list(xs)))
+        out = []
+        for x in xs:
+            if x == 9.0:
+                out.append(ValueError(f"target x = {x:g} m: no sequence"))
+            elif launch_duration == 1.0:
+                out.append(_fake_plan(x, 0.0 if x < 2 else 0.004, 8.0, met=x < 2))
+            else:
+                out.append(_fake_plan(x, 0.0005 if x < 2.7 else 0.006, 10.0, met=x < 2.7))
+        return out
+
+    monkeypatch.setattr(mh, "_plan_with", fake)
+    plans = mh.plan_batch(P, [1.5, 2.5, 2.9])
+    assert calls == [(1.0, [1.5, 2.5, 2.9]), (1.6, [2.5, 2.9])]
+    assert [p.met for p in plans] == [True, True, False]
+    assert [p.total_time_s for p in plans] == [8.0, 10.0, 8.0]   # 2.9: 4 mm beats 6 mm
+    calls.clear()
+    mh.plan_batch(P, [1.5], launch_duration=1.6)
+    assert calls == [(1.6, [1.5])]
+    with pytest.raises(ValueError, match="1 of 2 targets cannot be planned.*x = 9 m"):
+        mh.plan_batch(P, [1.5, 9.0])
+    with pytest.raises(ValueError, match="one launch duration"):
+        mh.plan_batch(P, [1.5], table=mh.LAUNCH_TABLE)
+    with pytest.raises(ValueError, match="time_band .* inside capture_band"):
+        mh.plan_batch(P, [1.5], time_band=(-0.05, 0.0))
+    with pytest.raises(ValueError, match="time_weight"):
+        mh.plan_batch(P, [1.5], time_weight=-1.0)
+
+
+def test_a_search_that_requires_the_band_only_succeeds_inside_it():
+    """``search_launch(require_band=True)``'s success test: a hop within tol that rebalances
+    but lands outside the band is not a success; inside it is."""
+    from jaxbal.optimise import launch as ol
+
+    s = {"rebalanced": [True, True], "hop_length_m": [0.5004, 0.5004],
+         "landing_capture_error_m": [0.012, -0.002]}
+    assert ol._ok(s, 0, 0.5, 1e-3) and ol._ok(s, 1, 0.5, 1e-3)
+    assert not ol._ok(s, 0, 0.5, 1e-3, mh.QUICK_XI) and ol._ok(s, 1, 0.5, 1e-3, mh.QUICK_XI)
+
+
+@pytest.mark.slow
+def test_landing_inside_the_quick_band_settles_sooner():
+    """Each row of the 1.0-s table lands inside QUICK_XI (the search required it); the same
+    launch states with a 3 % shorter commanded hop land with a larger xi and reach rest later,
+    on average over the rows by more than 0.1 s (0.22 s measured; per row on four of five, the
+    0.4 m row's in-band hop is 0.05 s slower; scripts/landing_time.py sweeps this)."""
+    seqs = [mh.sequence_settings([np.asarray(e)], [L * f], [p])
+            for L, e, p in mh.LAUNCH_TABLE_1S for f in (1.0, 0.97)]
+    batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *seqs)
+    r = jax.jit(jax.vmap(lambda s: mh.simulate_hops(P, s, band=mh.REST_BAND,
+                                                    t_after=mh.T_AFTER,
+                                                    launch_duration=1.0)))(batch)
+    xi = np.asarray(r.summary["landing_capture_error_m"][:, 0]).reshape(-1, 2)
+    t = np.asarray(r.t_hop[:, 0]).reshape(-1, 2)
+    assert np.all(np.asarray(r.captured)) and np.all(np.asarray(r.summary["rebalanced"]))
+    assert np.all((xi[:, 0] >= mh.QUICK_XI[0]) & (xi[:, 0] <= mh.QUICK_XI[1])), xi
+    assert np.all(xi[:, 1] > mh.QUICK_XI[1] + 0.005), xi
+    assert np.mean(t[:, 0]) < np.mean(t[:, 1]) - 0.1, t

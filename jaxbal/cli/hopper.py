@@ -118,7 +118,7 @@ def _plan_record(pl) -> dict:
 
     return {"target_x_m": pl.target_m, "final_x_m": pl.final_x_m, "error_m": pl.error_m,
             "rebalanced": pl.rebalanced, "hops": len(pl.rows), "total_time_s": pl.total_time_s,
-            "met": pl.met, "message": pl.message,
+            "met": pl.met, "message": pl.message, "launch_duration_s": pl.launch_duration_s,
             "per_hop": [{"table_row_m": row, "commanded_length_m": float(L),
                          "launch_state": np.asarray(e).tolist(), "launch_pole": float(p),
                          "hop_length_m": float(a), "time_s": float(t),
@@ -155,11 +155,14 @@ def _targets(args) -> list:
 
 
 def _launch_s(args) -> float:
-    """The launch duration (s): ``--launch-duration``, or the config's (also for ``None``)."""
+    """The launch duration (s, or "auto"): ``--launch-duration``, or the config's (also for
+    ``None``)."""
     from jaxbal.robots import hopper2d as hop
 
     if args is None or args.launch_duration is None:
         return float(hop.simulation_settings()["launch_duration"])
+    if args.launch_duration == "auto":
+        return "auto"
     return float(args.launch_duration)
 
 
@@ -177,7 +180,7 @@ def _hop_to(args) -> int:
         return _hop_to_batch(args, params, xs)
     pl = mh.plan(params, xs[0], tol=args.tol, progress=not args.quiet,
                  launch_duration=_launch_s(args))
-    rec = {**_plan_record(pl), "tol_m": args.tol, "launch_duration_s": _launch_s(args),
+    rec = {**_plan_record(pl), "tol_m": args.tol, "launch_duration_s": pl.launch_duration_s,
            "history": pl.history,
            "capture_band": mh.CaptureBand()._asdict(), "rest_band": mh.REST_BAND._asdict()}
     if args.out is not None:
@@ -212,7 +215,7 @@ def _hop_to_batch(args, params, xs) -> int:
     naive = mh.naive_plan(params, xs, tol=args.tol, progress=not args.quiet)
     t_naive = time.perf_counter() - t0
     summary = mh.compare_plans(plans, naive, tol=args.tol)
-    rec = {"targets_m": xs, "tol_m": args.tol, "launch_duration_s": _launch_s(args),
+    rec = {"targets_m": xs, "tol_m": args.tol, "launch_duration": args.launch_duration,
            "naive_launch_duration_s": _launch_s(None), "summary": summary,
            "wall_time_s": {"planner": t_plan, "naive": t_naive},
            "capture_band": mh.CaptureBand()._asdict(), "rest_band": mh.REST_BAND._asdict(),
@@ -259,7 +262,9 @@ def _sequence_figures(params, pl):
     from jaxbal.robots import hopper2d as hop
 
     s = mh.sequence_settings(list(pl.etas), list(pl.hop_lengths), list(pl.poles))
-    r = jax.jit(lambda q: mh.simulate_hops(params, q))(s)
+    r = jax.jit(lambda q: mh.simulate_hops(params, q, t_after=mh.T_AFTER,
+                                           final_band=mh.REST_BAND,
+                                           launch_duration=pl.launch_duration_s))(s)
     n = len(pl.rows)
     offset = np.concatenate([[0.0], np.cumsum(np.asarray(r.t_hop))[:-1]])
     t, q = r.samples()
@@ -318,9 +323,10 @@ def register(sub) -> None:
                         "hop_to_batch.json, .png)")
     p.add_argument("--tol", type=positive_float, default=1e-3,
                    help="tolerance on the final position, m (1 mm)")
-    p.add_argument("--launch-duration", type=float, choices=(1.0, 1.6), default=None,
-                   help="launch of each hop, s: 1.6 (the config's, default) or 1.0 (its own "
-                        "launch-state table; 0.6 s less per hop)")
+    p.add_argument("--launch-duration", choices=("auto", "1.0", "1.6"), default="auto",
+                   help="launch of each hop, s: 1.0 (its own launch-state table; 0.6 s less "
+                        "per hop), 1.6 (the config's), or auto (default: 1.0, then 1.6 for the "
+                        "targets 1.0 does not reach)")
     p.add_argument("--config", default="hopper2d", help="hopper parameter file")
     p.set_defaults(func=_hop_to)
     p = sub.add_parser("optimise-launch",

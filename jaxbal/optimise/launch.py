@@ -163,8 +163,11 @@ def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balan
             parallel.sharded(jax.jit(jax.vmap(with_jac)), desc="hops with tangents"))
 
 
-def _ok(summary, i, target, tol):
-    return bool(summary["rebalanced"][i]) and abs(float(summary["hop_length_m"][i]) - target) <= tol
+def _ok(summary, i, target, tol, band=None):
+    ok = bool(summary["rebalanced"][i]) and abs(float(summary["hop_length_m"][i]) - target) <= tol
+    if band is not None:
+        ok = ok and band[0] <= float(summary["landing_capture_error_m"][i]) <= band[1]
+    return ok
 
 
 def random_search(batch_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
@@ -248,7 +251,7 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                   capture_band=(-0.03, 0.02), patience: int = 2, stall_ratio: float = 0.7,
                   min_ratio: float = 0.25, max_radius: float | None = None,
                   pole_range: tuple[float, float] | None = None,
-                  progress: bool = True) -> LaunchSearchResult:
+                  require_band: bool = False, progress: bool = True) -> LaunchSearchResult:
     """Launch state whose hop lands within ``tol`` of ``target`` and rebalances.
 
     A batch of ``starts`` launch states (``x0`` first, the rest drawn in the box ``scale``
@@ -281,6 +284,9 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
     turns the test off). The search stops at the first
     success or after ``max_rounds`` iterations and returns the best hop found (rebalancing
     hops first, then the smallest hop-length error).
+
+    ``require_band=True``: a success also needs ``xi`` inside ``capture_band`` (e.g. the
+    landing errors from which the robot settles soonest, :data:`jaxbal.multihop.QUICK_XI`).
 
     ``pole_range = (lo, hi)``: the launch pole is searched too, as a fifth component of every
     state (``jac_fn`` from :func:`make_hop_fn` with ``search_pole=True``): drawn uniformly in
@@ -366,9 +372,12 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                          "eta": [float(x) for x in etas[i]]})
             if np.isfinite(err) and (best is None or key(si) < key(best[1])):
                 best = (etas[i].copy(), si)
-            if _ok(summ, i, target, tol) and done is None:
+            if _ok(summ, i, target, tol, capture_band if require_band else None) \
+                    and done is None:
                 done = i
         if done is not None:
+            if require_band:      # the success, not a closer hop that lands outside the band
+                best = (etas[done].copy(), {k: v[done] for k, v in summ.items()})
             break
         for i in range(starts):
             sane = _sane(summ, i, target) and np.all(np.isfinite(jac[i]))
@@ -426,9 +435,14 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                                   "(every launch failed or the robot fell before landing)", {})
     eta, s = best
     hl = float(s["hop_length_m"])
-    success = abs(hl - target) <= tol and bool(s["rebalanced"])
+    success = _ok({k: [v] for k, v in s.items()}, 0, target, tol,
+                  capture_band if require_band else None)
     if success:
         msg = "success"
+    elif bool(s["rebalanced"]) and abs(hl - target) <= tol:
+        msg = (f"no hop within {tol * 1e3:g} mm of {target} m landed with xi inside "
+               f"{tuple(capture_band)} m after {used} hops (best: xi = "
+               f"{float(s['landing_capture_error_m']):+.4f} m)")
     elif bool(s["rebalanced"]):
         msg = (f"best rebalancing hop {hl:.4f} m misses {target} m by more than "
                f"{tol * 1e3:g} mm after {used} hops")

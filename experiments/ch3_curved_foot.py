@@ -32,6 +32,7 @@ import jaxbal  # noqa: E402,F401  (float64)
 if not __package__:  # run by path (python experiments/X.py): the repository root on the path
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from experiments._common import figure_args  # noqa: E402
+from jaxbal import analysis  # noqa: E402
 from jaxbal.config import Field, read_toml, validate_table  # noqa: E402
 from jaxbal.control import curved_foot as cfc  # noqa: E402
 from jaxbal.io import write_result  # noqa: E402
@@ -413,28 +414,21 @@ def radius_sweep(out, wheel, pole, n_r=21, offsets=ROA_OFFSETS):
     def ctrb_sv(R):
         p = make(R)
         x_eq = jnp.array([PI2, 0.0, 0.0, 0.0])
-        k = b2d_coefficients(p.body)
-        u_eq = k.c5 * p.body.g * jnp.cos(jnp.pi / 2)
+        u_eq = b2d_coefficients(p.body).c5 * p.body.g * jnp.cos(jnp.pi / 2)
 
         def plant(x, u):
             d = cf.dynamics(p, cf.State(x[:2], x[2:]), u)
             return jnp.concatenate([d.q, d.dq])
 
-        A = jax.jacfwd(plant, 0)(x_eq, u_eq)
-        B = jax.jacfwd(plant, 1)(x_eq, u_eq)
-        C = jnp.stack([B, A @ B, A @ A @ B, A @ A @ A @ B], -1)
-        C = C / jnp.linalg.norm(C, axis=0, keepdims=True)
-        return jnp.linalg.svd(C, compute_uv=False)[-1]
+        return analysis.controllability_sv(*analysis.linearise(plant, x_eq, u_eq))
 
     sv = np.asarray(jax.jit(jax.vmap(ctrb_sv))(fine))
     r_ctrb = float(fine[np.argmin(sv)])
-    target = np.poly(-pole * np.ones(4))[1:]
-    k_all = np.linalg.solve(np.transpose(mat, (0, 2, 1)),
-                            (target - np.asarray(ac.constant)[:, 1:])[..., None])[..., 0]
-    k_sw = k_all[::10]
-    gains_up = cfc.Gains(q1d=jnp.full(n_r, PI2), q2d=jnp.zeros(n_r), kv=jnp.asarray(k_sw[:, 0]),
-                         kx=jnp.asarray(k_sw[:, 1]), kp=jnp.asarray(k_sw[:, 2]),
-                         ks=jnp.asarray(k_sw[:, 3]))
+    # the gains of (3.42) for all four poles at -pole, on the sweep's radii (traced: no check,
+    # so the gains near the singular radii come out as large as they are)
+    g = jax.jit(jax.vmap(lambda R: cfc.pole_placement(make(R), 0.0, pole)))(radii)
+    gains_up = cfc.Gains(q1d=jnp.full(n_r, PI2), q2d=jnp.zeros(n_r), kv=g.kv, kx=g.kx,
+                         kp=g.kp, ks=g.ks)
     x_crouch = jax.jit(jax.vmap(lambda R: cf.balanced_state(make(R), -PI2)))(radii)
     # one batch: n_r straightening runs + n_r * len(offsets) upright-recovery runs
     R_b = np.concatenate([radii, np.repeat(radii, len(offsets))])
@@ -497,7 +491,7 @@ def radius_sweep(out, wheel, pole, n_r=21, offsets=ROA_OFFSETS):
                "kv_lambda3_coefficient_zero_at_m": r_kv, "kp_lambda1_coefficient_zero_at_m": r_kp,
                "min_controllability_sv": float(sv.min()),
                "min_controllability_sv_at_m": r_ctrb,
-               "kv": k_sw[:, 0], "max_condition_number": float(np.max(cond)),
+               "kv": np.asarray(g.kv), "max_condition_number": float(np.max(cond)),
                "roa_grid_max_rad": float(offsets[-1])}
     write_result(out, "ch3.8_radius_sweep", "Wheel radius sweep: settling time and region of "
                  "attraction", fig=fig, data={"radius_m": radii, "settling_time_s": settle,

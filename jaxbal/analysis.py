@@ -43,6 +43,8 @@ __all__ = [
     "controllability_matrix",
     "poly_from_roots",
     "jacobian",
+    "linearise",
+    "controllability_sv",
     "affine_charpoly",
     "evaluate",
     "place_poles",
@@ -117,6 +119,21 @@ def ackermann(A, B, poles) -> jax.Array:
 def jacobian(f: Callable, x_eq, k) -> jax.Array:
     """``df/dx`` at ``x_eq`` for gains ``k`` (forward mode)."""
     return jax.jacfwd(lambda x: f(x, k))(x_eq)
+
+
+def linearise(plant: Callable, x_eq, u_eq):
+    """``(A, B)`` of ``dx/dt = plant(x, u)`` about ``(x_eq, u_eq)``: ``A = df/dx``,
+    ``B = df/du`` (forward mode; ``B`` has the shape of ``f`` for a scalar input)."""
+    return jax.jacfwd(plant, 0)(x_eq, u_eq), jax.jacfwd(plant, 1)(x_eq, u_eq)
+
+
+def controllability_sv(A, B) -> jax.Array:
+    """Smallest singular value of the controllability matrix with unit columns: 0 where the
+    linear model is uncontrollable, and a scale-free measure of how nearly so it is (the
+    columns ``A^k B`` carry different units)."""
+    c = controllability_matrix(A, B)
+    c = c / jnp.linalg.norm(c, axis=0, keepdims=True)
+    return jnp.linalg.svd(c, compute_uv=False)[-1]
 
 
 def affine_charpoly(f: Callable, x_eq, n_gains: int, check: bool = True) -> AffineCharpoly:

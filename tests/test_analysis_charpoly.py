@@ -54,6 +54,28 @@ def test_controllability_rank_and_ackermann_place_the_poles():
     assert np.linalg.matrix_rank(np.asarray(analysis.controllability_matrix(A_dec, B_dec))) == 3
 
 
+def test_linearise_and_the_scale_free_controllability_measure():
+    """The pendulum ``(x1, -sin x0 + u)`` linearises at rest to ``A = [[0, 1], [-1, 0]]``,
+    ``B = (0, 1)``; its controllability measure is the smallest singular value of
+    ``[B, A B]`` with unit columns (here orthonormal: 1), unchanged by rescaling a column,
+    and 0 for the decoupled model above."""
+    A, B = analysis.linearise(lambda x, u: jnp.stack([x[1], -jnp.sin(x[0]) + u]),
+                              jnp.zeros(2), jnp.asarray(0.0))
+    np.testing.assert_allclose(A, [[0.0, 1.0], [-1.0, 0.0]], atol=1e-15)
+    np.testing.assert_allclose(B, [0.0, 1.0], atol=1e-15)
+    assert float(analysis.controllability_sv(A, B)) == pytest.approx(1.0, abs=1e-12)
+    assert float(analysis.controllability_sv(A, 1e3 * B)) == pytest.approx(1.0, abs=1e-12)
+    rng = np.random.default_rng(1)
+    A4, B4 = rng.normal(size=(4, 4)), rng.normal(size=(4, 1))
+    c = np.asarray(analysis.controllability_matrix(A4, B4))
+    c = c / np.linalg.norm(c, axis=0)
+    assert float(analysis.controllability_sv(A4, B4)) == pytest.approx(
+        np.linalg.svd(c, compute_uv=False)[-1], rel=1e-10)
+    A4[3, :3] = A4[:3, 3] = 0.0
+    B4[3] = 0.0
+    assert float(analysis.controllability_sv(A4, B4)) < 1e-12
+
+
 @pytest.mark.parametrize("q2d", [0.0, -PI2, -0.6])
 def test_balancer2d_split_reproduces_313(body, q2d):
     """The numerical split equals the closed form (3.13)-(3.14) for any gains."""

@@ -384,12 +384,7 @@ def swivel_model(p: b3.Params, psi, pole: float = 7.0) -> SwivelModel:
     psi = float(psi)
     if not 0.0 < psi < np.pi:
         raise ValueError(f"psi = {psi} rad: the swivel model needs a bent robot, 0 < psi < pi")
-    try:
-        hash(p)
-        lin = _swivel_linearisation
-    except TypeError:  # array leaves (not a static argument): the same function, eagerly
-        lin = _swivel_linearisation_impl
-    b, jac = lin(p, jnp.asarray(psi), float(pole))
+    b, jac = _swivel_linearisation(p, jnp.asarray(psi), float(pole))
     lam = np.linalg.eigvals(np.asarray(jac))
     return SwivelModel(psi, float(np.max(lam.real)) ** 2, float(b))
 
@@ -410,9 +405,9 @@ def _swivel_linearisation_impl(p: b3.Params, psi, pole: float):
     return b, _closed_loop_jacobian_jnp(p, psi, zero, pole)
 
 
-# one compilation per robot and bend pole (both static: Params is a hashable tuple of floats),
-# psi traced: a sweep over psi reuses it (eagerly, the first call took ~20 s of op dispatch)
-_swivel_linearisation = jax.jit(_swivel_linearisation_impl, static_argnums=(0, 2))
+# the robot (a pytree of floats or arrays) and psi traced, the bend pole static: one
+# compilation serves every robot and psi (eagerly, the first call took ~20 s of op dispatch)
+_swivel_linearisation = jax.jit(_swivel_linearisation_impl, static_argnums=(2,))
 
 
 def swivel_pole_placement(p: b3.Params, psi, poles, k4: float = 0.0,

@@ -153,6 +153,15 @@ def _box(n, seed=1):
     return mid + 2.0 * half * np.random.default_rng(seed).uniform(-1, 1, (n, 4))
 
 
+def _hopper_config():
+    """The hopper's parameters and ``[simulation]`` settings, from this tree or from a tree
+    whose ``load_params`` still returned both (the code as filed)."""
+    from jaxbal.robots import hopper2d as hop
+
+    r = hop.load_params()
+    return (r, hop.simulation_settings()) if isinstance(r, hop.HopperParams) else r
+
+
 def hop_functions():
     """The thesis hop as the benchmarks time it (config step, launch 1.6 s, pole 5, L_H = 0.5 m),
     of the launch state ``eta``: ``summary(eta, checkpoint=False)`` (hop_summary's dict),
@@ -161,9 +170,8 @@ def hop_functions():
     import jax.numpy as jnp
 
     from jaxbal.hopsim import default_settings, hop_summary, simulate_hop
-    from jaxbal.robots import hopper2d as hop
 
-    P, sim = hop.load_params()
+    P, sim = _hopper_config()
     kw = dict(h=sim["h"], period=sim["period"], save_every=100, launch_duration=1.6)
 
     def summary(eta, checkpoint=False):
@@ -212,7 +220,7 @@ def _plant_workloads(quick):
     from jaxbal.integrate import rollout
     from jaxbal.robots import hopper2d as hop
 
-    P, _ = hop.load_params()
+    P, _ = _hopper_config()
 
     def plant(q, dq, u):
         tr = rollout(lambda t, x, a: hop.dynamics(P, x, 0.0), hop.HopperState(q, dq, u),
@@ -384,9 +392,8 @@ def numba_peer(repeats: int) -> dict:
         return {"error": "numba is not installed (pip install -e '.[bench]')"}
     sys.path.insert(0, str(ROOT))
     from jaxbal.robots import balancer2d as b2d
-    from jaxbal.robots import hopper2d as hop
 
-    P, _ = hop.load_params()
+    P, _ = _hopper_config()
     k = b2d.coefficients(P.body)
     c, c1, c2, c3, c4, c5 = (float(v) for v in k)
     g = float(P.body.g)

@@ -35,7 +35,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", required=True)
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)
-    P, sim = hop.load_params()
+    P = hop.load_params()
+    sim = hop.simulation_settings()
 
     def hop_length(eta, checkpoint):
         s = default_settings(eta_d=eta, hop_length=0.5, pole_balance=5.0)

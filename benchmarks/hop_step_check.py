@@ -41,7 +41,7 @@ def batch(P, h):
 
 
 def main() -> None:
-    P, _ = hop.load_params()
+    P = hop.load_params()
     etas = jnp.asarray(np.vstack([np.asarray(THESIS_ETA)[None], _near(63), _box(64)]))
     res = {h: [np.asarray(o) for o in batch(P, h)(etas)] for h in (1e-4, 5e-5, 2.5e-5)}
     ref = res[2.5e-5]

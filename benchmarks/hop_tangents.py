@@ -44,7 +44,8 @@ def main(argv=None) -> int:
 
     _, _, pair = hop_functions()
     eta = jnp.asarray(THESIS_ETA)
-    P, sim = hop.load_params()
+    P = hop.load_params()
+    sim = hop.simulation_settings()
     step = dict(h=sim["h"], period=sim["period"], launch_duration=1.6)
     search_fwd, search_jac = (f.__wrapped__ for f in make_hop_fn(P, **step))
     search_jac_05 = make_hop_fn(P, jac_horizon=0.5, **step)[1].__wrapped__

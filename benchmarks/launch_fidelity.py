@@ -46,7 +46,8 @@ def sweep(tracks, refs, feedforward=True, h=None):
     from jaxbal.hopsim import default_settings, hop_summary, simulate_hop
     from jaxbal.robots import hopper2d as hop
 
-    P, sim = hop.load_params()
+    P = hop.load_params()
+    sim = hop.simulation_settings()
     h = sim["h"] if h is None else h
 
     def one(pt, pr):
@@ -83,7 +84,7 @@ def range_check(n, pairs, seed=2026):
     from jaxbal.hopsim import default_settings, hop_summary, simulate_hop
     from jaxbal.robots import hopper2d as hop
 
-    P, _ = hop.load_params()
+    P = hop.load_params()
     lo, hi = np.asarray(RANGE_LO), np.asarray(RANGE_HI)
     etas = lo + np.random.default_rng(seed).random((n, 4)) * (hi - lo)
 

@@ -226,7 +226,7 @@ def main(argv=None) -> int:
     ap.add_argument("--box-rate", type=int, default=0,
                     help="measure the baseline's per-draw success rate on N box draws instead")
     args = ap.parse_args(argv)
-    params, _ = hop.load_params()
+    params = hop.load_params()
     if args.map < 0 or args.box_rate < 0 or args.chunk < 1:
         ap.error(f"--map and --box-rate must be >= 0 and --chunk >= 1 (got {args.map}, "
                  f"{args.box_rate}, {args.chunk})")

@@ -44,7 +44,8 @@ RHO, OMEGA, POLE, T_FINAL = np.pi / 2, np.pi, 7.0, 6.0
 
 
 def fig4_2(out):
-    P, sim = hop.load_params()
+    P = hop.load_params()
+    sim = hop.simulation_settings()
     body = P.body
     n_sub = int(round(sim["period"] / sim["h"]))
 
@@ -120,7 +121,8 @@ def hop_figures(out):
     from jaxbal.io import dumps, staged_dir
     from jaxbal.optimise.launch import make_hop_fn, search_launch
 
-    P, sim = hop.load_params()
+    P = hop.load_params()
+    sim = hop.simulation_settings()
     body = P.body
     L_H, DUR = 0.5, 1.6
     kw = dict(h=sim["h"], period=sim["period"], save_every=1, save_controller=True,
@@ -494,7 +496,7 @@ def hop_sequence(out, n_hops=3):
     from jaxbal import hopsim
     from jaxbal import multihop as mh
 
-    P, _ = hop.load_params()
+    P = hop.load_params()
     s = hopsim.default_settings()
     band = mh.CaptureBand()
     r = jax.jit(lambda q: mh.simulate_hops(P, q, band=band))(mh.stack_settings([s] * n_hops))
@@ -544,7 +546,7 @@ def hop_to_batch(out, n_targets=8, lo=1.0, hi=3.0):
     """Hops to ``n_targets`` targets in [lo, hi] m, planned in one call, against the naive plan."""
     from jaxbal import multihop as mh
 
-    P, _ = hop.load_params()
+    P = hop.load_params()
     xs = np.linspace(lo, hi, n_targets)
     t0 = time.perf_counter()
     plans = mh.plan_batch(P, xs)

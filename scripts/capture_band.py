@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
-    params, _ = hop.load_params()
+    params = hop.load_params()
     states = [("thesis, L_H 0.5 m", np.asarray(hopsim.THESIS_ETA), 0.5, 20.0)]
     states += [(f"table {L} m", np.asarray(e), L, p) for L, e, p in mh.LAUNCH_TABLE]
     seqs = [mh.sequence_settings([e, e], [L, L], [p, p]) for _, e, L, p in states]

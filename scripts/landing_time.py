@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     ap.add_argument("--span", type=float, default=0.05)
     ap.add_argument("--n", type=int, default=21)
     args = ap.parse_args(argv)
-    params, _ = hop.load_params()
+    params = hop.load_params()
     factors = np.linspace(1 - args.span, 1 + args.span, args.n)
     edges = np.arange(-0.04, 0.0441, 0.004)
     rec = {"factors": factors.tolist(), "bin_edges_m": edges.tolist(), "tables": {}}

@@ -42,7 +42,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if not args.xi[0] < args.xi[1]:
         ap.error(f"--xi LO HI needs LO < HI, got {args.xi}")
-    params, _ = hop.load_params()
+    params = hop.load_params()
     rows, rec = [], []
     for L in args.lengths:
         eta0, pole = mh.warm_start(L)

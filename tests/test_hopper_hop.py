@@ -8,7 +8,8 @@ import pytest
 from jaxbal.hopsim import default_settings, hop_summary, simulate_hop
 from jaxbal.robots import hopper2d as hop
 
-P, SIM = hop.load_params()
+P = hop.load_params()
+SIM = hop.simulation_settings()
 # a launch state found by the 0.5 m launch search (benchmarks/launch_search.py, seed 24, inside
 # the thesis's range; an input, not a tolerance)
 ETA = jnp.array([2.01503881, -1.4686716, -4.36683942, 7.4897698])

@@ -13,7 +13,8 @@ from jaxbal.integrate import rollout, sampled_rollout
 from jaxbal.robots import balancer2d as b2d
 from jaxbal.robots import hopper2d as hop
 
-P, SIM = hop.load_params()
+P = hop.load_params()
+SIM = hop.simulation_settings()
 BODY = P.body
 
 

@@ -10,7 +10,7 @@ from jaxbal.optimise.launch import THESIS_BOX, band_residual, gauss_newton_step,
 from jaxbal.robots import balancer2d as b2d
 from jaxbal.robots import hopper2d as hop
 
-P, _ = hop.load_params()
+P = hop.load_params()
 
 
 def test_gauss_newton_step_is_the_minimum_norm_solution():

@@ -15,7 +15,7 @@ PROBE = """
 import jaxbal, jax, jax.numpy as jnp, numpy as np
 from jaxbal.integrate import rollout
 from jaxbal.robots import hopper2d as hop
-P, _ = hop.load_params()
+P = hop.load_params()
 y0 = -(16.0 * 9.81 / 8.5e6) ** (2.0 / 3.0)
 x0 = hop.HopperState(jnp.array([0.0, y0, np.pi / 2, 0.0]), jnp.array([0.0, 0.0, 0.3, 0.0]),
                      jnp.asarray(0.0))

@@ -10,7 +10,7 @@ from jaxbal import hopsim
 from jaxbal import multihop as mh
 from jaxbal.robots import hopper2d as hop
 
-P, _ = hop.load_params()
+P = hop.load_params()
 S = hopsim.default_settings()
 KEYS = ("hop_length_m", "final_foot_x_m", "landing_time_s", "landing_capture_error_m",
         "flight_duration_s", "total_slip_m", "max_abs_torque_nm")

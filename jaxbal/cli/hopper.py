@@ -35,7 +35,8 @@ def _optimise_launch(args) -> int:
         if not 0 < prange[0] < prange[1]:
             raise ValueError(f"--search-launch-pole LO HI needs 0 < LO < HI, got {prange}")
     check_out_dir(args.out)  # before the search, not after it
-    params, sim_cfg = hop.load_params(args.config)
+    params = hop.load_params(args.config)
+    sim_cfg = hop.simulation_settings(args.config)
     _, jac_fn = make_hop_fn(params, hop_length=args.hop_length, pole_track=args.launch_pole,
                             search_pole=prange is not None)
     res = search_launch(jac_fn, args.hop_length, tol=args.tol, seed=args.seed,
@@ -175,7 +176,7 @@ def _hop_to(args) -> int:
     xs = _targets(args)                    # one line naming the value, before any work
     if args.out is not None:
         check_out_dir(args.out)
-    params, _ = hop.load_params(args.config)
+    params = hop.load_params(args.config)
     if len(xs) > 1:
         return _hop_to_batch(args, params, xs)
     pl = mh.plan(params, xs[0], tol=args.tol, progress=not args.quiet,

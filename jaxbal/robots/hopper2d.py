@@ -74,9 +74,14 @@ _SIM = {"h": Field("positive", "plant RK4 substep, s"),
         "launch_duration": Field("positive", "duration of the launch, s")}
 
 
-def load_params(path: str | Path = "hopper2d") -> tuple[HopperParams, dict]:
-    """Read ``jaxbal/configs/hopper2d.toml``: the parameters and the ``[simulation]`` settings
-    (``h``, ``period``, ``launch_duration``; :func:`simulation_settings`)."""
+def load_params(path: str | Path = "hopper2d") -> HopperParams:
+    """The robot's parameters from ``jaxbal/configs/hopper2d.toml`` (or ``path``); the file's
+    ``[simulation]`` table is read by :func:`simulation_settings`."""
+    return _read(path)[0]
+
+
+def _read(path: str | Path = "hopper2d") -> tuple[HopperParams, dict]:
+    """The whole config, validated: the parameters and the ``[simulation]`` settings."""
     data = read_toml(path)
     where = str(path)
     known = {"g", "body", "contact", "actuator", "simulation"}
@@ -101,15 +106,15 @@ def load_params(path: str | Path = "hopper2d") -> tuple[HopperParams, dict]:
 
 @functools.lru_cache(maxsize=None)
 def _default_simulation() -> tuple[tuple[str, float], ...]:
-    return tuple(sorted(load_params()[1].items()))
+    return tuple(sorted(_read()[1].items()))
 
 
-def simulation_settings() -> dict:
+def simulation_settings(path: str | Path | None = None) -> dict:
     """The converged step of the hop: the ``[simulation]`` table of ``jaxbal/configs/hopper2d.toml``
     (``h``, the plant's RK4 substep; ``period``, the controller's; ``launch_duration``), the one
-    place that holds them. :func:`jaxbal.hopsim.simulate_hop` uses it for the step arguments it
-    is not given."""
-    return dict(_default_simulation())
+    place that holds them, or of the config file ``path``. :func:`jaxbal.hopsim.simulate_hop`
+    uses the default file's for the step arguments it is not given."""
+    return dict(_default_simulation()) if path is None else dict(_read(path)[1])
 
 
 def _trig(q):

@@ -168,6 +168,18 @@ def test_flight_conserves_momentum_about_com_and_com_is_a_parabola():
     np.testing.assert_allclose(G[:, 1], G[0, 1] + vG0[1] * t - 0.5 * BODY.g * t**2, atol=1e-10)
 
 
+def test_flight_without_torque_conserves_energy():
+    """In flight with no torque, ``energy(p, state)`` (kinetic plus gravitational) is constant
+    to the RK4 error; with the knee working it is not (the knee does work)."""
+    for tau, const in ((lambda t: 0.0, True), (lambda t: 30.0 * jnp.sin(20 * t), False)):
+        tr = _flight(tau)
+        assert float(jnp.min(tr.ys.q[:, 1])) > 0
+        E = np.asarray(jax.vmap(lambda q, dq: hop.energy(P, hop.HopperState(q, dq, 0.0)))(
+            tr.ys.q, tr.ys.dq))
+        drift = np.max(np.abs(E - E[0])) / abs(E[0])
+        assert (drift < 1e-9) if const else (drift > 1e-3), drift
+
+
 def test_standing_hopper_stays_balanced_with_the_balance_controller():
     gains = mom.pole_placement(BODY, 0.0, 7.0)
 

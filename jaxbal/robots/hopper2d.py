@@ -347,8 +347,10 @@ def momentum_about_com(body: b2d.Params, q, dq) -> jnp.ndarray:
     return momentum_about_foot(body, q, dq) - k.c * (XY[..., 0] * v[..., 1] - XY[..., 1] * v[..., 0])
 
 
-def energy(body: b2d.Params, q, dq) -> jnp.ndarray:
-    """Kinetic plus gravitational energy (ground contact energy not included)."""
+def energy(p: HopperParams, state: HopperState) -> jnp.ndarray:
+    """Kinetic plus gravitational energy, ``1/2 dq^T M(q) dq + c g y_G`` (ground contact
+    energy not included: conserved in flight without torque)."""
+    body, q, dq = p.body, state.q, state.dq
     m = mass_matrix(body, q)
     t = 0.5 * jnp.einsum("...i,...ij,...j->...", dq, m, dq)
     k = b2d.coefficients(body)

@@ -34,12 +34,11 @@ import numpy as np  # noqa: E402
 import jaxbal  # noqa: E402,F401  (float64)
 from jaxbal.config import ConfigError  # noqa: E402
 from jaxbal.control import bend_swivel as bs  # noqa: E402
-from jaxbal.control import closed_loop  # noqa: E402
-from jaxbal.integrate import rollout  # noqa: E402
 from jaxbal.io import write_result  # noqa: E402
 from jaxbal.metrics import settling_time, step_metrics  # noqa: E402
 from jaxbal.optimise import gains as og  # noqa: E402
 from jaxbal.robots import balancer3d as b3  # noqa: E402
+from jaxbal.sim import simulate_balancer3d  # noqa: E402
 
 CHAPTER = "Chapter 5: 3D balancer"
 STRAIGHT_IDS = [f"fig5.{i}" for i in range(9, 21)]
@@ -112,18 +111,14 @@ def _simulate(p, gains, case, dt, T, save_every, pole=POLE, signed_bend=False):
         k = gains._replace(k4=gains.k4 * (cmd.psi_d > 0))
         return bs.bend_swivel_controller(p, k, pole, signed_bend=signed_bend)(t, state, cmd)
 
-    f = closed_loop(lambda s, u: b3.dynamics(p, s, u), ctrl, command)
-    tr = rollout(f, b3.State(case["y0"], jnp.zeros(5)), dt=dt, n_steps=int(round(T / dt)),
-                 save_every=save_every)
-    tau = jax.vmap(lambda t, q, dq: ctrl(t, b3.State(q, dq), command(t)))(tr.ts, tr.ys.q,
-                                                                         tr.ys.dq)
-    pl = jax.vmap(lambda q: b3.plane(p, q))(tr.ys.q)
-    cmds = jax.vmap(command)(tr.ts)
-    err = jax.vmap(og.upright_error)(tr.ys.q)
-    return {"t": tr.ts, "q": tr.ys.q, "dq": tr.ys.dq, "tau": tau, "psi": pl.psi,
+    r = simulate_balancer3d(p, ctrl, command, case["y0"], dt=dt, T=T, save_every=save_every)
+    pl = r.plane
+    cmds = jax.vmap(command)(r.ts)
+    err = jax.vmap(og.upright_error)(r.y)
+    return {"t": r.ts, "q": r.y, "dq": r.dy, "tau": r.tau, "psi": pl.psi,
             "gamma": pl.gamma, "theta": pl.theta, "phi": pl.phi, "x_err": pl.x_err,
-            "psi_d": cmds.psi_d, "theta_d": cmds.theta_d, "upright_error": err,
-            "diverged": tr.diverged, "t_diverged": tr.t_diverged}
+            "psi_d": cmds.psi_d, "theta_d": r.theta_d, "upright_error": err,
+            "diverged": r.diverged, "t_diverged": r.t_diverged}
 
 
 def _batched(p, dt, T, save_every, signed_bend=False):

@@ -1,8 +1,10 @@
-"""Ready-made closed-loop simulations of the 2D balancer with the momentum controller.
+"""Ready-made closed-loop simulations: the 2D balancer with the momentum controller, and the
+3D balancer under any controller and command.
 
-:func:`simulate_balancer2d` is the function the experiments, the sweep and the benchmark call:
-traceable in the initial state, the pole and the model parameters, so that it can be
-``jit``-ed, ``vmap``-ped over a batch and differentiated.
+:func:`simulate_balancer2d` is the function the experiments, the sweep and the benchmark call;
+:func:`simulate_balancer3d` is the one the ch. 5 experiments, the swivel-gain searches and the
+benchmark call. Both are traceable in the initial state, the gains and the model parameters,
+so that they can be ``jit``-ed, ``vmap``-ped over a batch and differentiated.
 """
 
 from __future__ import annotations
@@ -17,8 +19,10 @@ from jaxbal.control import closed_loop
 from jaxbal.control.momentum import momentum_controller
 from jaxbal.integrate import Trajectory, horizon_steps, rollout
 from jaxbal.robots import balancer2d as b2d
+from jaxbal.robots import balancer3d as b3
 
-__all__ = ["BalancerRun", "simulate_balancer2d", "balanced_state"]
+__all__ = ["BalancerRun", "simulate_balancer2d", "balanced_state", "Balancer3DRun",
+           "simulate_balancer3d"]
 
 
 class BalancerRun(NamedTuple):
@@ -79,3 +83,35 @@ def simulate_balancer2d(
     cmds = jax.vmap(cmd)(traj.ts)
     tau = jax.vmap(ctrl)(traj.ts, traj.ys, cmds)
     return BalancerRun(traj=traj, tau=tau, q2d=cmds.q2d)
+
+
+class Balancer3DRun(NamedTuple):
+    """A closed-loop run of the 3D balancer: the saved samples, the torques
+    ``(tau4 + tau6, tau5)`` and the robot plane (:func:`jaxbal.robots.balancer3d.plane`) along
+    them, the commanded plane angle ``theta_d``, and the divergence flag and time of
+    :func:`jaxbal.integrate.rollout`."""
+
+    ts: jax.Array
+    y: jax.Array
+    dy: jax.Array
+    tau: jax.Array
+    plane: b3.Plane
+    theta_d: jax.Array
+    diverged: jax.Array
+    t_diverged: jax.Array
+
+
+def simulate_balancer3d(p: b3.Params, controller: Callable, command: Callable, y0, *,
+                        dt: float, T: float, save_every: int = 1) -> Balancer3DRun:
+    """The 3D balancer (5.24) from rest at ``y0`` under ``controller(t, state, command(t))``
+    (e.g. :func:`jaxbal.control.bend_swivel.bend_swivel_controller`), for ``T`` s in RK4 steps of
+    ``dt`` (the controller evaluated at every stage), every ``save_every``-th step saved."""
+    f = closed_loop(lambda s, u: b3.dynamics(p, s, u), controller, command)
+    n = horizon_steps(T, dt, t_name="T")
+    tr = rollout(f, b3.State(y0, jnp.zeros_like(y0)), dt=dt, n_steps=n, save_every=save_every)
+    tau = jax.vmap(lambda t, q, dq: controller(t, b3.State(q, dq), command(t)))(tr.ts, tr.ys.q,
+                                                                               tr.ys.dq)
+    pl = jax.vmap(lambda q: b3.plane(p, q))(tr.ys.q)
+    theta_d = jax.vmap(command)(tr.ts).theta_d
+    return Balancer3DRun(tr.ts, tr.ys.q, tr.ys.dq, tau, pl, theta_d, tr.diverged,
+                         tr.t_diverged)

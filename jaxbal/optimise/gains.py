@@ -42,9 +42,8 @@ import optax
 
 from jaxbal import logs, parallel, stats
 from jaxbal.control import bend_swivel as bs
-from jaxbal.control import closed_loop
-from jaxbal.integrate import horizon_steps, rollout
 from jaxbal.robots import balancer3d as b3
+from jaxbal.sim import Balancer3DRun, simulate_balancer3d
 from jaxbal.stats import mcnemar_exact_p  # noqa: F401  (kept as a name of this module)
 
 __all__ = [
@@ -134,20 +133,15 @@ def scenario_batch(p: b3.Params, seed: int = 0, n_random: int = 12,
     return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), straight, ramps)
 
 
-class Sim(NamedTuple):
-    ts: jax.Array
-    y: jax.Array
-    dy: jax.Array
-    tau: jax.Array
-    plane: b3.Plane
-    theta_d: jax.Array
-    diverged: jax.Array
-    t_diverged: jax.Array
+#: A closed-loop run of :func:`simulate` (:class:`jaxbal.sim.Balancer3DRun`).
+Sim = Balancer3DRun
 
 
 def simulate(p: b3.Params, gains: bs.SwivelGains, sc: Scenario, *, dt: float, T: float,
              save_every: int = 1, pole: float = 7.0) -> Sim:
-    """One closed-loop rollout of scenario ``sc`` (traceable; vmap it over a batch).
+    """One closed-loop rollout of scenario ``sc`` (traceable; vmap it over a batch):
+    :func:`jaxbal.sim.simulate_balancer3d` with the bend–swivel controller and the scenario's
+    constant bend and plane-angle ramp.
 
     Straightening scenarios (``theta_on = 0``) use (5.34), i.e. ``k4 = 0``: the robot plane is
     undefined at the upright target, so a plane command there makes no sense.
@@ -159,15 +153,7 @@ def simulate(p: b3.Params, gains: bs.SwivelGains, sc: Scenario, *, dt: float, T:
         z = jnp.zeros_like(t)
         return bs.Command3D(sc.psi_d + z, z, sc.theta_d0 + sc.rate * t, sc.rate + z)
 
-    f = closed_loop(lambda s, u: b3.dynamics(p, s, u), ctrl, command)
-    n = horizon_steps(T, dt, t_name="T")
-    tr = rollout(f, b3.State(sc.y0, jnp.zeros_like(sc.y0)), dt=dt, n_steps=n,
-                 save_every=save_every)
-    tau = jax.vmap(lambda t, q, dq: ctrl(t, b3.State(q, dq), command(t)))(tr.ts, tr.ys.q,
-                                                                         tr.ys.dq)
-    pl = jax.vmap(lambda q: b3.plane(p, q))(tr.ys.q)
-    return Sim(tr.ts, tr.ys.q, tr.ys.dq, tau, pl, sc.theta_d0 + sc.rate * tr.ts, tr.diverged,
-               tr.t_diverged)
+    return simulate_balancer3d(p, ctrl, command, sc.y0, dt=dt, T=T, save_every=save_every)
 
 
 def _default_cost(s: Sim, sc: Scenario, w: CostWeights):

@@ -41,6 +41,16 @@ def dumps(obj: Any, **kw) -> str:
     return json.dumps(to_jsonable(obj), allow_nan=False, **kw)
 
 
+def write_json(path: str | Path, obj: Any, indent: int | None = 1) -> Path:
+    """Write ``obj`` as strict JSON (:func:`dumps`) to ``path`` through ``path + ".tmp"`` and a
+    rename, so that an interrupted run never leaves a file that looks complete."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(dumps(obj, indent=indent))
+    os.replace(tmp, path)
+    return path
+
+
 def check_out_dir(path: str | Path, what: str = "--out") -> Path:
     """Check, before any work, that the folder ``path`` can be created or written.
 

@@ -32,7 +32,7 @@ from jaxbal import stats
 from jaxbal.commands import constant
 from jaxbal.control import bias_robust as br
 from jaxbal.control import momentum as mc
-from jaxbal.io import dumps
+from jaxbal.io import write_json
 from jaxbal.robots import balancer2d as b2d
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -117,8 +117,7 @@ def main(argv=None) -> int:
             out["sampled"][name] = row
             print(f"sampled {name:24s} {row}", flush=True)
     if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(dumps(out, indent=1))
+        write_json(args.out, out)
     return 0
 
 

@@ -31,7 +31,7 @@ from jaxbal import parallel
 from jaxbal import robustness as rb
 from jaxbal.control import bias_robust as br
 from jaxbal.control import momentum as mc
-from jaxbal.io import dumps
+from jaxbal.io import write_json
 from jaxbal.robots import balancer2d as b2d
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -127,9 +127,7 @@ def _name(c, keys):
 
 def _write(path, out):
     if path:
-        with open(path + ".tmp", "w") as fh:
-            fh.write(dumps(out, indent=1))
-        os.replace(path + ".tmp", path)
+        write_json(path, out)
 
 
 def hardware(root, names, scheds, dets, lates=()):

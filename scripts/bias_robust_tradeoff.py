@@ -30,7 +30,7 @@ from jaxbal import robustness as rb
 from jaxbal.commands import constant
 from jaxbal.control import bias_robust as br
 from jaxbal.control import momentum as mc
-from jaxbal.io import dumps
+from jaxbal.io import write_json
 from jaxbal.robots import balancer2d as b2d
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -99,8 +99,7 @@ def main(argv=None) -> int:
     for name, v in out.items():
         print(name, v)
     if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(dumps(out, indent=1))
+        write_json(args.out, out)
     return 0
 
 

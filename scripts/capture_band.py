@@ -13,7 +13,6 @@ Usage: ``python scripts/capture_band.py [--out FILE.json]`` (about 1 min).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 import jax
@@ -23,7 +22,7 @@ import numpy as np
 import jaxbal  # noqa: F401  (float64)
 from jaxbal import hopsim
 from jaxbal import multihop as mh
-from jaxbal.io import dumps
+from jaxbal.io import write_json
 from jaxbal.robots import hopper2d as hop
 
 BANDS = {"loose (0.01 rad, 0.05 rad/s, 0.01 m/s, 0.3 s)": mh.CaptureBand(0.01, 0.05, 0.01, 0.3),
@@ -60,9 +59,7 @@ def main(argv=None) -> int:
                   f"{row['second_rebalanced']}", flush=True)
         out[name] = {"band": band._asdict(), "rows": rows}
     if args.out:
-        with open(args.out + ".tmp", "w") as fh:
-            fh.write(dumps(out, indent=1))
-        os.replace(args.out + ".tmp", args.out)
+        write_json(args.out, out)
     return 0
 
 

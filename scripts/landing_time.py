@@ -16,7 +16,6 @@ Usage: ``python scripts/landing_time.py [--out FILE.json]`` (about 1 min).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 import jax
@@ -25,7 +24,7 @@ import numpy as np
 
 import jaxbal  # noqa: F401  (float64)
 from jaxbal import multihop as mh
-from jaxbal.io import dumps
+from jaxbal.io import write_json
 from jaxbal.robots import hopper2d as hop
 
 
@@ -73,9 +72,7 @@ def main(argv=None) -> int:
         rec["tables"][f"{d:g}"] = {"bins": rows, "xi_m": xi.tolist(), "t_band_s": tb.tolist(),
                                    "t_rest_s": tr.tolist(), "ok": ok.tolist()}
     if args.out:
-        with open(args.out + ".tmp", "w") as fh:
-            fh.write(dumps(rec, indent=1))
-        os.replace(args.out + ".tmp", args.out)
+        write_json(args.out, rec)
     return 0
 
 

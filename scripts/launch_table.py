@@ -17,14 +17,13 @@ Usage: ``python scripts/launch_table.py [--launch-duration 1.0] [--out FILE.json
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 import numpy as np
 
 import jaxbal  # noqa: F401  (float64)
 from jaxbal import multihop as mh
-from jaxbal.io import dumps
+from jaxbal.io import write_json
 from jaxbal.optimise import launch as ol
 from jaxbal.robots import hopper2d as hop
 
@@ -81,10 +80,8 @@ def main(argv=None) -> int:
         print(f"    ({L}, ({', '.join(repr(v) for v in e)}), {p}),")
     print(")")
     if args.out:
-        with open(args.out + ".tmp", "w") as fh:
-            fh.write(dumps({"launch_duration_s": args.launch_duration, "xi_band_m": args.xi,
-                            "tol_m": args.tol, "rows": rec}, indent=1))
-        os.replace(args.out + ".tmp", args.out)
+        write_json(args.out, {"launch_duration_s": args.launch_duration, "xi_band_m": args.xi,
+                            "tol_m": args.tol, "rows": rec})
     return 0 if len(rows) == len(args.lengths) else 1
 
 

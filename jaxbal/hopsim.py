@@ -11,6 +11,7 @@ parameters.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import NamedTuple
 
 import jax
@@ -23,6 +24,7 @@ from jaxbal.robots import hopper2d as hop
 from jaxbal.sim import simulate_balancer2d
 
 __all__ = ["HopRun", "Latch", "launch_reference", "simulate_hop", "continue_hop", "hop_summary",
+           "HopSummary",
            "landing_capture_error", "default_settings"]
 
 THESIS_ETA = (2.04, -1.45, -4.4, 7.5)
@@ -312,7 +314,61 @@ def landing_capture_error(params: hop.HopperParams, land_state):
     return X - L / (k.c * jnp.sqrt(params.body.g * Y))
 
 
-def hop_summary(params: hop.HopperParams, run: HopRun) -> dict:
+class HopSummary(NamedTuple):
+    """The numbers of a hop (:func:`hop_summary`; the record of ``hop.json``). Times in s from
+    the run's start, lengths in m, along the ground from the run's start state.
+
+    A typed record: read it by attribute (``s.hop_length_m``). It also reads as the mapping it
+    was before (``s["hop_length_m"]``, ``keys()``, ``items()``, ``dict(s)``; it is registered as
+    a ``collections.abc.Mapping``), and JAX treats it as a pytree of its fields."""
+
+    landing_capture_error_m: jax.Array  # xi at touch-down (landing_capture_error)
+    eta_actual: jax.Array               # (q1, q2, dq1, dq2) at the end of the launch
+    tep_min: jax.Array                  # smallest launch-state error TEP (§4.2.2)
+    launch_duration_s: jax.Array
+    takeoff_time_s: jax.Array
+    landing_time_s: jax.Array
+    flight_duration_s: jax.Array
+    predicted_flight_duration_s: jax.Array   # T_H of (4.11)
+    hop_length_m: jax.Array             # foot x at touch-down minus at lift-off
+    final_foot_x_m: jax.Array
+    total_slip_m: jax.Array             # final foot x minus the hop length
+    max_abs_torque_nm: jax.Array        # over every controller tick
+    contact_lost_in_launch_s: jax.Array
+    rebalanced: jax.Array               # balancing, upright within 1 deg, rates < 0.01 rad/s
+    final_q: jax.Array
+    diverged: jax.Array
+    landed: jax.Array
+    hop_possible: jax.Array             # CoM rising fast enough at the planned lift-off
+    com_vy_at_liftoff_m_s: jax.Array
+
+    def __getitem__(self, key):
+        if isinstance(key, str):
+            if key not in self._fields:
+                raise KeyError(key)
+            return getattr(self, key)
+        return tuple.__getitem__(self, key)
+
+    def __contains__(self, key) -> bool:
+        return key in self._fields
+
+    def keys(self):
+        return self._fields
+
+    def values(self):
+        return tuple(self)
+
+    def items(self):
+        return tuple(zip(self._fields, self, strict=True))
+
+    def get(self, key, default=None):
+        return getattr(self, key) if key in self._fields else default
+
+
+Mapping.register(HopSummary)
+
+
+def hop_summary(params: hop.HopperParams, run: HopRun) -> HopSummary:
     """The numbers of ``hop.json`` (traceable)."""
     c = run.traj.c_final
     q, dq = run.traj.ys.q, run.traj.ys.dq
@@ -323,27 +379,26 @@ def hop_summary(params: hop.HopperParams, run: HopRun) -> dict:
                   & (upright_err < jnp.deg2rad(1.0))
                   & (jnp.max(jnp.abs(dqf[2:])) < 0.01) & ~run.traj.diverged)
     hop_len = c.x_land - c.x_liftoff
-    return {
-        "landing_capture_error_m": landing_capture_error(params, c.land_state),
-        "eta_actual": c.eta_actual,
-        "tep_min": c.tep_min,
-        "launch_duration_s": run.ref.duration,
-        "takeoff_time_s": c.t_liftoff,
-        "landing_time_s": c.t_land,
-        "flight_duration_s": c.t_land - c.t_liftoff,
-        "predicted_flight_duration_s": c.T_H,
-        "hop_length_m": hop_len,
-        "final_foot_x_m": qf[0],
-        "total_slip_m": qf[0] - hop_len,
+    return HopSummary(
+        landing_capture_error_m=landing_capture_error(params, c.land_state),
+        eta_actual=c.eta_actual,
+        tep_min=c.tep_min,
+        launch_duration_s=run.ref.duration,
+        takeoff_time_s=c.t_liftoff,
+        landing_time_s=c.t_land,
+        flight_duration_s=c.t_land - c.t_liftoff,
+        predicted_flight_duration_s=c.T_H,
+        hop_length_m=hop_len,
+        final_foot_x_m=qf[0],
+        total_slip_m=qf[0] - hop_len,
         # every controller tick (the saved samples are sparser and could miss the peak)
-        "max_abs_torque_nm": c.max_abs_tau,
-        "contact_lost_in_launch_s": c.contact_lost_launch_s,
-        "rebalanced": rebalanced,
-        "final_q": qf,
-        "diverged": run.traj.diverged,
-        "landed": c.phase == hc.PHASE_BALANCE,
+        max_abs_torque_nm=c.max_abs_tau,
+        contact_lost_in_launch_s=c.contact_lost_launch_s,
+        rebalanced=rebalanced,
+        final_q=qf,
+        diverged=run.traj.diverged,
+        landed=c.phase == hc.PHASE_BALANCE,
         # the CoM must be rising at the planned lift-off fast enough for a ballistic flight of
         # at least two controller periods (2 vy / g >= 2 period), or no hop is possible
-        "hop_possible": hop_possible,
-        "com_vy_at_liftoff_m_s": c.vy_switch,
-    }
+        hop_possible=hop_possible,
+        com_vy_at_liftoff_m_s=c.vy_switch)

@@ -91,7 +91,7 @@ class SequenceRun(NamedTuple):
     sequence, except for the last hop, whose whole run does).
     """
 
-    summary: dict
+    summary: hopsim.HopSummary
     launched: jax.Array
     captured: jax.Array
     t_hop: jax.Array
@@ -316,11 +316,11 @@ def check_target(x) -> float:
 def _outcome(r: SequenceRun) -> dict:
     """The per-sequence quantities a planner reads (JAX values)."""
     s = r.summary
-    return {"final_x": r.final.q[0], "xi": s["landing_capture_error_m"],
-            "rebalanced": s["rebalanced"][-1] & jnp.all(r.launched),
+    return {"final_x": r.final.q[0], "xi": s.landing_capture_error_m,
+            "rebalanced": s.rebalanced[-1] & jnp.all(r.launched),
             "captured": r.captured, "launched": r.launched, "t_hop": r.t_hop,
-            "total_time": r.total_time_s, "hop_length": s["hop_length_m"],
-            "contact_lost": s["contact_lost_in_launch_s"]}
+            "total_time": r.total_time_s, "hop_length": s.hop_length_m,
+            "contact_lost": s.contact_lost_in_launch_s}
 
 
 def make_sequence_fn(params: hop.HopperParams, n_hops: int, *,
@@ -372,7 +372,7 @@ def make_batch_fn(params: hop.HopperParams, *, band: CaptureBand | None = None,
         r = simulate_hops(params, s, band=band, final_band=final_band, t_after=t_after,
                           launch_duration=launch_duration, couple_starts=False)
         ends = r.end.q[:, 0].at[-1].set(r.final.q[0])
-        return jnp.stack([ends - r.start.q[:, 0], r.summary["landing_capture_error_m"]]), \
+        return jnp.stack([ends - r.start.q[:, 0], r.summary.landing_capture_error_m]), \
             _outcome(r)
 
     def both(settings):
@@ -402,8 +402,8 @@ def chaining_rows(params: hop.HopperParams, *, band: CaptureBand | None = None,
     batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *seqs)
     r = jax.jit(jax.vmap(lambda s: simulate_hops(params, s, band=band, t_after=t_after,
                                                  launch_duration=launch_duration)))(batch)
-    ok = np.all(np.asarray(r.captured[:, :2]), axis=1) & np.asarray(r.summary["rebalanced"][:, 2])
-    x1 = np.asarray(r.summary["final_foot_x_m"][:, 0])
+    ok = np.all(np.asarray(r.captured[:, :2]), axis=1) & np.asarray(r.summary.rebalanced[:, 2])
+    x1 = np.asarray(r.summary.final_foot_x_m[:, 0])
     return [(i, float(x1[i])) for i in range(len(table)) if ok[i]]
 
 

@@ -46,12 +46,12 @@ def main(argv=None) -> int:
         r = f(batch)
         rows = []
         for i, (label, *_rest) in enumerate(states):
-            ln = np.asarray(r.summary["hop_length_m"][i])
+            ln = np.asarray(r.summary.hop_length_m[i])
             row = {"state": label, "captured": bool(r.captured[i, 0]),
                    "t_first_hop_s": float(r.t_hop[i, 0]),
                    "second_minus_first_mm": float((ln[1] - ln[0]) * 1e3),
                    "second_captured": bool(r.captured[i, 1]),
-                   "second_rebalanced": bool(r.summary["rebalanced"][i, 1])}
+                   "second_rebalanced": bool(r.summary.rebalanced[i, 1])}
             rows.append(row)
             print(f"{name:52s} {label:18s} captured {row['captured']!s:5s} "
                   f"t {row['t_first_hop_s']:.3f} s  second - first "

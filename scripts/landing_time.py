@@ -39,8 +39,8 @@ def sweep(params, table, launch_duration, factors):
             params, s, band=band, t_after=mh.T_AFTER, launch_duration=launch_duration)))(batch)
         out[name] = np.asarray(r.t_hop[:, 0])
         out["cap_" + name] = np.asarray(r.captured[:, 0])
-        out["xi"] = np.asarray(r.summary["landing_capture_error_m"][:, 0])
-        out["ok"] = np.asarray(r.summary["rebalanced"][:, 0])
+        out["xi"] = np.asarray(r.summary.landing_capture_error_m[:, 0])
+        out["ok"] = np.asarray(r.summary.rebalanced[:, 0])
     ok = out["ok"] & out["cap_band"] & out["cap_rest"]
     return out["xi"], out["band"], out["rest"], ok
 

@@ -231,3 +231,22 @@ def test_hop_in_two_stages_equals_one_scan():
         np.testing.assert_allclose(two[key], one[key], rtol=0, atol=1e-12, err_msg=key)
     assert bool(two["rebalanced"]) == bool(one["rebalanced"])
     np.testing.assert_allclose(two["eta_actual"], one["eta_actual"], atol=1e-12)
+
+
+def test_the_hop_summary_is_a_typed_record_that_keeps_the_hop_json_keys():
+    """``hop_summary`` returns a :class:`HopSummary`: its fields read by attribute and, as the
+    record of hop.json, by key in the same order; JSON and ``dict`` see the same mapping; a
+    pytree map keeps the type."""
+    import json
+
+    from jaxbal.hopsim import HopSummary
+    from jaxbal.io import dumps
+
+    s = jax.tree_util.tree_map(np.asarray, jax.jit(lambda: hop_summary(P, simulate_hop(
+        P, default_settings(), save_every=100, checkpoint=False)))())
+    assert isinstance(s, HopSummary)
+    assert float(s.hop_length_m) == float(s["hop_length_m"])
+    assert list(dict(s)) == list(HopSummary._fields) == list(json.loads(dumps(s)))
+    assert "rebalanced" in s and "hop" not in s and s.get("hop", 7) == 7
+    with pytest.raises(KeyError):
+        s["hop"]

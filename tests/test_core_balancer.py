@@ -225,6 +225,19 @@ def test_wrong_sign_pole_is_rejected(pole):
         mom.place_poles(P, 0.0, [-1.0, -2.0, -3.0, -pole])
 
 
+def test_a_traced_wrong_sign_pole_gives_nan_gains_and_a_flagged_rollout():
+    """Under jit the pole check cannot raise: a pole that is not positive gives NaN gains,
+    and the rollout using them is flagged as diverged; a positive pole gives the eager gains
+    (to rounding: jit compiles the arithmetic differently)."""
+    gains = jax.jit(lambda p: mom.pole_placement(P, 0.0, p))
+    assert all(np.isnan(float(v)) for v in gains(-3.0)[2:])
+    np.testing.assert_allclose(np.asarray(gains(7.0)), np.asarray(mom.pole_placement(P, 0.0, 7.0)),
+                               rtol=1e-13)
+    run = jax.jit(jax.vmap(lambda p: simulate_balancer2d(
+        P, balanced_state(P, 0.0), pole=p, t_final=0.5).traj.diverged))
+    np.testing.assert_array_equal(run(jnp.array([7.0, 0.0, -3.0])), [False, True, True])
+
+
 def test_trajectory_following_desired_momentum_is_balanced_motion():
     # L_d of (3.33) is the momentum of the balanced manifold moving with dX = 0
     q2, dq2 = jnp.array(-0.8), jnp.array(0.6)

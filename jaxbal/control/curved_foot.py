@@ -124,11 +124,15 @@ def place_poles(p: cf.Params, q2d, poles: Sequence, momentum: str = "moving") ->
 
 
 def pole_placement(p: cf.Params, q2d, pole, momentum: str = "moving") -> Gains:
-    """All four closed-loop poles at ``-pole``: the charpoly matched to ``(lam + pole)^4``."""
+    """All four closed-loop poles at ``-pole``: the charpoly matched to ``(lam + pole)^4``.
+
+    A pole that is not positive raises ``ValueError`` when concrete and gives NaN gains when
+    traced (a rollout using them is then flagged as diverged)."""
     if is_concrete(pole) and not float(pole) > 0:
         raise ValueError(f"pole p = {float(pole)!r} must be positive: the gains place every "
                          f"closed-loop pole at -p (Routh-Hurwitz)")
     pole = jnp.asarray(pole, float)
+    pole = jnp.where(pole > 0, pole, jnp.nan)   # traced: NaN gains, a diverged rollout
     return place_poles(p, q2d, -pole * jnp.ones(4), momentum)
 
 

@@ -202,10 +202,14 @@ def pole_placement(p: b2d.Params, q2d, pole) -> Gains:
 
     ``ks = a p^4 / gamma2``, ``kp = 4 p^3 a / (g K)``, ``kd = (6 p^2 a - beta - gamma1 ks) / (g K)``,
     ``kdd = 4 p a / (g K)``. Traceable (and differentiable) in ``pole``, ``q2d`` and ``p``.
+    A pole that is not positive raises ``ValueError`` for concrete inputs; traced (under
+    ``jit`` or ``vmap``), it gives NaN gains, so that a rollout using them is flagged as
+    diverged at its first step instead of running an unstable loop.
     """
     if is_concrete(q2d, p, pole):
         check_request(p, q2d, -float(pole) * np.ones(4))
     pole = jnp.asarray(pole, dtype=jnp.result_type(float))
+    pole = jnp.where(pole > 0, pole, jnp.nan)
     return _gains_from_coeffs(p, q2d, 4 * pole, 6 * pole**2, 4 * pole**3, pole**4)
 
 

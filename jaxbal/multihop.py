@@ -325,7 +325,8 @@ def _outcome(r: SequenceRun) -> dict:
 
 def make_sequence_fn(params: hop.HopperParams, n_hops: int, *,
                      band: CaptureBand | None = None, t_after: float = T_AFTER,
-                     final_band: CaptureBand | None = None, launch_duration="config"):
+                     final_band: CaptureBand | None = None, launch_duration="config",
+                     h=None, period=None):
     """Jitted ``outcome(settings)`` and ``both(settings) -> (outcome, d r / d etas)``.
 
     ``r = (final foot x, xi_1, ..., xi_N)``: the final foot position and each hop's landing
@@ -333,7 +334,8 @@ def make_sequence_fn(params: hop.HopperParams, n_hops: int, *,
     in the launch states, is forward mode through the whole sequence (4N tangents).
     """
     band = CaptureBand() if band is None else band
-    kw = dict(band=band, final_band=final_band, t_after=t_after, launch_duration=launch_duration)
+    kw = dict(band=band, final_band=final_band, t_after=t_after, launch_duration=launch_duration,
+              h=h, period=period)
 
     def outcome(settings):
         return _outcome(simulate_hops(params, settings, **kw))
@@ -351,7 +353,7 @@ def make_sequence_fn(params: hop.HopperParams, n_hops: int, *,
 
 def make_batch_fn(params: hop.HopperParams, *, band: CaptureBand | None = None,
                   t_after: float = T_AFTER, final_band: CaptureBand | None = None,
-                  launch_duration="config"):
+                  launch_duration="config", h=None, period=None):
     r"""Jitted ``f(settings) -> (outcome, jac)`` vmapped over a batch of sequences.
 
     ``settings``: leaves ``(B, N, ...)``. ``jac`` (``(B, 2, N, 5)``): for each hop ``k``, the
@@ -370,7 +372,8 @@ def make_batch_fn(params: hop.HopperParams, *, band: CaptureBand | None = None,
         s = settings._replace(eta_d=settings.eta_d + w[None, :4],
                               hop_length=settings.hop_length + w[4])
         r = simulate_hops(params, s, band=band, final_band=final_band, t_after=t_after,
-                          launch_duration=launch_duration, couple_starts=False)
+                          launch_duration=launch_duration, couple_starts=False, h=h,
+                          period=period)
         ends = r.end.q[:, 0].at[-1].set(r.final.q[0])
         return jnp.stack([ends - r.start.q[:, 0], r.summary.landing_capture_error_m]), \
             _outcome(r)
@@ -384,7 +387,8 @@ def make_batch_fn(params: hop.HopperParams, *, band: CaptureBand | None = None,
 
 
 def chaining_rows(params: hop.HopperParams, *, band: CaptureBand | None = None,
-                  t_after: float = T_AFTER, launch_duration="config", table=None):
+                  t_after: float = T_AFTER, launch_duration="config", table=None, h=None,
+                  period=None):
     """The rows of :data:`LAUNCH_TABLE` that chain, and their displacement per hop.
 
     Each row runs three times in a row (one vmapped three-hop sequence per row), each later
@@ -401,7 +405,8 @@ def chaining_rows(params: hop.HopperParams, *, band: CaptureBand | None = None,
     seqs = [sequence_settings([np.asarray(e)] * 3, [L] * 3, [p] * 3) for L, e, p in table]
     batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *seqs)
     r = jax.jit(jax.vmap(lambda s: simulate_hops(params, s, band=band, t_after=t_after,
-                                                 launch_duration=launch_duration)))(batch)
+                                                 launch_duration=launch_duration, h=h,
+                                                 period=period)))(batch)
     ok = np.all(np.asarray(r.captured[:, :2]), axis=1) & np.asarray(r.summary.rebalanced[:, 2])
     x1 = np.asarray(r.summary.final_foot_x_m[:, 0])
     return [(i, float(x1[i])) for i in range(len(table)) if ok[i]]
@@ -456,7 +461,7 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
                launch_duration="auto", tol: float = 1e-3, max_iter: int = 10,
                capture_band=(-0.03, 0.02), time_band=QUICK_XI, time_weight: float = 0.3,
                margin: float = 0.003, length_scale: float = 0.1,
-               table=None, progress: bool = False) -> list:
+               table=None, h=None, period=None, progress: bool = False) -> list:
     r"""Hops from rest at x = 0 to rest at each of ``targets`` (m); one :class:`Plan` each.
 
     1. The table's launch states that chain (:func:`chaining_rows`) and their displacement
@@ -486,6 +491,9 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
     durations of :data:`PLAN_LAUNCHES` in turn, each later one for the targets the earlier
     ones did not reach (the 1.0-s launch, :data:`LAUNCH_TABLE_1S`, takes 0.6 s less per hop;
     docs/hopper.md measures both). Each plan's ``launch_duration_s`` says which it used.
+
+    ``h``, ``period``: the plant's and the controller's steps (default the config's,
+    :func:`jaxbal.robots.hopper2d.simulation_settings`).
 
     Each later launch starts from ``band`` (the capture band); the sequence's time runs until
     the robot is in ``final_band`` (default :data:`REST_BAND`, at rest) after the last hop.
@@ -528,7 +536,8 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
     else:
         durations = (launch_duration,)
     kw = dict(band=band, final_band=final_band, t_after=t_after, tol=tol, max_iter=max_iter,
-              bands=bands, margin=margin, length_scale=length_scale, table=table, say=say)
+              bands=bands, margin=margin, length_scale=length_scale, table=table, say=say,
+              h=h, period=period)
     plans: list = [None] * len(xs)
     todo = list(range(len(xs)))
     for d in durations:
@@ -562,7 +571,7 @@ def _better(p: Plan, q: Plan) -> bool:
 
 
 def _plan_with(params, xs, *, launch_duration, table, band, final_band, t_after, tol, max_iter,
-               bands, margin, length_scale, say) -> list:
+               bands, margin, length_scale, say, h=None, period=None) -> list:
     """:func:`plan_batch` for one launch duration: a :class:`Plan` per target, or the
     ``ValueError`` saying why no hops of the table reach it."""
     import numpy as np
@@ -572,7 +581,7 @@ def _plan_with(params, xs, *, launch_duration, table, band, final_band, t_after,
     d_s = float(hopsim._step_defaults(None, None, launch_duration)[2])
     table = launch_table(launch_duration) if table is None else table
     disp = chaining_rows(params, band=band, t_after=t_after, launch_duration=launch_duration,
-                         table=table)
+                         table=table, h=h, period=period)
     say("displacement per hop of the chaining table rows: "
         + ", ".join(f"{table[r][0]} m -> {d:.4f} m" for r, d in disp))
     rows = []
@@ -582,7 +591,7 @@ def _plan_with(params, xs, *, launch_duration, table, band, final_band, t_after,
         except ValueError as e:
             rows.append(e)
     fn = make_batch_fn(params, band=band, final_band=final_band, t_after=t_after,
-                       launch_duration=launch_duration)
+                       launch_duration=launch_duration, h=h, period=period)
     lo, hi = THESIS_BOX
     hop_scale = np.concatenate([0.5 * np.abs(hi - lo), [length_scale]])
     plans: list = [r if isinstance(r, ValueError) else None for r in rows]
@@ -735,7 +744,8 @@ def naive_hops(target: float) -> tuple[int, int]:
 
 
 def naive_plan(params: hop.HopperParams, targets, *, t_after: float = T_AFTER,
-               launch_duration="config", tol: float = 1e-3, progress: bool = False) -> list:
+               launch_duration="config", tol: float = 1e-3, h=None, period=None,
+               progress: bool = False) -> list:
     """The plan a user of the single-hop table alone would make, for comparison with
     :func:`plan_batch`: the fewest equal hops whose length ``X / N`` is at most the table's
     longest (0.7 m), each hop the table's row nearest to ``X / N`` (its launch state, launch
@@ -754,7 +764,7 @@ def naive_plan(params: hop.HopperParams, targets, *, t_after: float = T_AFTER,
     ns = [n for n, _ in hops]
     fn = jax.jit(jax.vmap(lambda s: _outcome(simulate_hops(
         params, s, band=REST_BAND, final_band=REST_BAND, t_after=t_after,
-        launch_duration=launch_duration))))
+        launch_duration=launch_duration, h=h, period=period))))
     for n, idx in _group(ns).items():
         seqs = []
         for i in idx:

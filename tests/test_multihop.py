@@ -387,3 +387,13 @@ def test_landing_inside_the_quick_band_settles_sooner():
     assert np.all((xi[:, 0] >= mh.QUICK_XI[0]) & (xi[:, 0] <= mh.QUICK_XI[1])), xi
     assert np.all(xi[:, 1] > mh.QUICK_XI[1] + 0.005), xi
     assert np.mean(t[:, 0]) < np.mean(t[:, 1]) - 0.1, t
+
+
+def test_the_planners_take_the_step_they_are_given():
+    """``h``/``period`` reach every simulated hop (hop-to passes its --config's step): the naive
+    plan to 1 m at h = period = 1e-4 s ends within 0.1 mm of the one at the config's
+    h = 5e-5 s (the hop's step study: converged), but not at the same place."""
+    a = mh.naive_plan(P, [1.0])[0]
+    b = mh.naive_plan(P, [1.0], h=1e-4, period=1e-4)[0]
+    assert a.rebalanced and b.rebalanced
+    assert 0 < abs(a.final_x_m - b.final_x_m) < 1e-4

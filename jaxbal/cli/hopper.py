@@ -177,15 +177,17 @@ def _hop_to(args) -> int:
     if args.out is not None:
         check_out_dir(args.out)
     params = hop.load_params(args.config)
+    sim = hop.simulation_settings(args.config)
+    step = {"h": sim["h"], "period": sim["period"]}     # the config's step, as the hop's
     if len(xs) > 1:
-        return _hop_to_batch(args, params, xs)
+        return _hop_to_batch(args, params, xs, step)
     pl = mh.plan(params, xs[0], tol=args.tol, progress=not args.quiet,
-                 launch_duration=_launch_s(args))
+                 launch_duration=_launch_s(args), **step)
     rec = {**_plan_record(pl), "tol_m": args.tol, "launch_duration_s": pl.launch_duration_s,
            "history": pl.history,
            "capture_band": mh.CaptureBand()._asdict(), "rest_band": mh.REST_BAND._asdict()}
     if args.out is not None:
-        fig, gif = _sequence_figures(params, pl)
+        fig, gif = _sequence_figures(params, pl, step)
         with staged_dir(args.out) as stage:   # hop_to.json, .png, .gif together or not at all
             (stage / "hop_to.json").write_text(dumps(rec, indent=2))
             fig.savefig(stage / "hop_to.png", dpi=120, bbox_inches="tight")
@@ -200,7 +202,7 @@ def _hop_to(args) -> int:
     return 1
 
 
-def _hop_to_batch(args, params, xs) -> int:
+def _hop_to_batch(args, params, xs, step) -> int:
     """Several targets: the planner and the naive plan for each, ``hop_to_batch.json`` and
     ``hop_to_batch.png``."""
     import time
@@ -210,10 +212,10 @@ def _hop_to_batch(args, params, xs) -> int:
 
     t0 = time.perf_counter()
     plans = mh.plan_batch(params, xs, tol=args.tol, progress=not args.quiet,
-                          launch_duration=_launch_s(args))
+                          launch_duration=_launch_s(args), **step)
     t_plan = time.perf_counter() - t0
     t0 = time.perf_counter()
-    naive = mh.naive_plan(params, xs, tol=args.tol, progress=not args.quiet)
+    naive = mh.naive_plan(params, xs, tol=args.tol, progress=not args.quiet, **step)
     t_naive = time.perf_counter() - t0
     summary = mh.compare_plans(plans, naive, tol=args.tol)
     rec = {"targets_m": xs, "tol_m": args.tol, "launch_duration": args.launch_duration,
@@ -248,7 +250,7 @@ def _fmt(v, scale=1.0, spec=".2f", unit="") -> str:
     return "none" if v is None else f"{v * scale:{spec}}{unit}"
 
 
-def _sequence_figures(params, pl):
+def _sequence_figures(params, pl, step):
     """The plan's CoM and foot path (figure) and a function writing the GIF of the sequence."""
     import jax
     import jax.numpy as jnp
@@ -265,7 +267,7 @@ def _sequence_figures(params, pl):
     s = mh.sequence_settings(list(pl.etas), list(pl.hop_lengths), list(pl.poles))
     r = jax.jit(lambda q: mh.simulate_hops(params, q, t_after=mh.T_AFTER,
                                            final_band=mh.REST_BAND,
-                                           launch_duration=pl.launch_duration_s))(s)
+                                           launch_duration=pl.launch_duration_s, **step))(s)
     n = len(pl.rows)
     offset = np.concatenate([[0.0], np.cumsum(np.asarray(r.t_hop))[:-1]])
     t, q = r.samples()

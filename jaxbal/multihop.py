@@ -233,9 +233,14 @@ LAUNCH_TABLES = {1.6: LAUNCH_TABLE, 1.0: LAUNCH_TABLE_1S}
 HOP_RANGE = (LAUNCH_TABLE[0][0], LAUNCH_TABLE[-1][0])
 
 
+def _seconds(launch_duration):
+    """A launch duration in seconds ("config": the config's; None stays None)."""
+    return hopsim._step_defaults(None, None, launch_duration)[2]
+
+
 def launch_table(launch_duration="config"):
     """The launch-state table for a launch of ``launch_duration`` s ("config": the config's)."""
-    _, _, d = hopsim._step_defaults(None, None, launch_duration)
+    d = _seconds(launch_duration)
     for k, table in LAUNCH_TABLES.items():
         if d is not None and abs(float(d) - k) < 1e-9:
             return table
@@ -504,7 +509,6 @@ def plan_batch(params: hop.HopperParams, targets, *, band: CaptureBand | None = 
     """
     import numpy as np
 
-
     band = CaptureBand() if band is None else band
     bands = [("capture_band", capture_band, 1.0)]
     if time_band is not None:
@@ -566,8 +570,8 @@ PLAN_LAUNCHES = (1.0, 1.6)
 def _better(p: Plan, q: Plan) -> bool:
     """Whether plan ``p`` is better than ``q``: met before not met, at rest before falling,
     then the smaller final error."""
-    return (not p.met, not (p.rebalanced and _at_rest(p)), abs(p.error_m)) < \
-        (not q.met, not (q.rebalanced and _at_rest(q)), abs(q.error_m))
+    return (not p.met, not _at_rest(p), abs(p.error_m)) < \
+        (not q.met, not _at_rest(q), abs(q.error_m))
 
 
 def _plan_with(params, xs, *, launch_duration, table, band, final_band, t_after, tol, max_iter,
@@ -578,7 +582,7 @@ def _plan_with(params, xs, *, launch_duration, table, band, final_band, t_after,
 
     from jaxbal.optimise.launch import THESIS_BOX, gauss_newton_step
 
-    d_s = float(hopsim._step_defaults(None, None, launch_duration)[2])
+    d_s = float(_seconds(launch_duration))
     table = launch_table(launch_duration) if table is None else table
     disp = chaining_rows(params, band=band, t_after=t_after, launch_duration=launch_duration,
                          table=table, h=h, period=period)
@@ -781,7 +785,7 @@ def naive_plan(params: hop.HopperParams, targets, *, t_after: float = T_AFTER,
             plans[i] = _make_plan(xs[i], cur.hop_length[b],
                                   jax.tree_util.tree_map(lambda a, b=b: a[b], cur), ob, err, ok,
                                   0, [], tol, False,
-                                  hopsim._step_defaults(None, None, launch_duration)[2])
+                                  _seconds(launch_duration))
     return plans
 
 

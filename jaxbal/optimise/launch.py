@@ -163,11 +163,19 @@ def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balan
             parallel.sharded(jax.jit(jax.vmap(with_jac)), desc="hops with tangents"))
 
 
-def _ok(summary, i, target, tol, band=None):
-    ok = bool(summary["rebalanced"][i]) and abs(float(summary["hop_length_m"][i]) - target) <= tol
+def _success(s, target, tol, band=None) -> bool:
+    """One hop's summary ``s`` (scalars) is a success: it rebalances, its length is within
+    ``tol`` of ``target`` and, with ``band``, its capture error lies in the band."""
+    ok = bool(s["rebalanced"]) and abs(float(s["hop_length_m"]) - target) <= tol
     if band is not None:
-        ok = ok and band[0] <= float(summary["landing_capture_error_m"][i]) <= band[1]
+        ok = ok and band[0] <= float(s["landing_capture_error_m"]) <= band[1]
     return ok
+
+
+def _ok(summary, i, target, tol, band=None):
+    """:func:`_success` of hop ``i`` of a batch's summary."""
+    keys = ("rebalanced", "hop_length_m", "landing_capture_error_m")
+    return _success({k: summary[k][i] for k in keys}, target, tol, band)
 
 
 def random_search(batch_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
@@ -435,8 +443,7 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                                   "(every launch failed or the robot fell before landing)", {})
     eta, s = best
     hl = float(s["hop_length_m"])
-    success = _ok({k: [v] for k, v in s.items()}, 0, target, tol,
-                  capture_band if require_band else None)
+    success = _success(s, target, tol, capture_band if require_band else None)
     if success:
         msg = "success"
     elif bool(s["rebalanced"]) and abs(hl - target) <= tol:

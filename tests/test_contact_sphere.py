@@ -99,3 +99,29 @@ def test_free_flight_is_ballistic():
     c = np.asarray(tr.y_final.c)
     np.testing.assert_allclose(c, [0.03, -0.02, 0.5 - 0.5 * 9.81 * 0.01], rtol=1e-12)
     assert bool(jnp.all(tr.y_final.u == 0))
+
+
+def test_dynamics_has_the_shared_face_and_refuses_an_input():
+    """``dynamics(p, state, u)`` like every robot: ``u=None`` is the unactuated sphere, any
+    other input is refused by name instead of being dropped."""
+    p = sp.thesis_params()
+    s0 = sp.initial_state(height=0.5, vx=0.3, vy=-0.2)
+    a, b = sp.dynamics(p, s0), sp.dynamics(p, s0, None)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_allclose(np.asarray(a.v), [0.0, 0.0, -p.g])   # in flight: gravity alone
+    with pytest.raises(ValueError, match="u must be None"):
+        sp.dynamics(p, s0, jnp.zeros(3))
+
+
+def test_energy_is_constant_in_flight_and_lost_in_the_bounces(run):
+    """In free flight RK4 keeps T + V to rounding (it is exact for the ballistic arc); the
+    compliant contact dissipates (2.22), so the energy after the bounces is lower."""
+    p = sp.thesis_params()
+    s0 = sp.initial_state(height=0.5, vx=0.3, vy=-0.2)._replace(w=jnp.array([1.0, -2.0, 3.0]))
+    tr = rollout(lambda t, y, a: sp.dynamics(a, y), s0, dt=1e-3, n_steps=100, args=p)
+    e = np.asarray(sp.energy(p, tr.ys))
+    assert np.max(np.abs(e - e[0])) < 1e-14 * abs(e[0])
+    _, bounce, _, _ = run
+    eb = np.asarray(sp.energy(p, bounce.ys))
+    assert eb[-1] < 0.5 * eb[0]

@@ -31,6 +31,7 @@ __all__ = [
     "lowest_point_height",
     "contact_forces",
     "dynamics",
+    "energy",
     "quat_mul",
 ]
 
@@ -102,8 +103,14 @@ def contact_forces(p: Params, s: State):
     return ground_contact_3d(p.contact, z, zdot, vp[..., :2], s.u)
 
 
-def dynamics(p: Params, s: State) -> State:
-    """Time derivative of the state, (2.31)–(2.33) with the contact of §2.1–2.2."""
+def dynamics(p: Params, s: State, u=None) -> State:
+    """Time derivative of the state, (2.31)–(2.33) with the contact of §2.1–2.2.
+
+    The sphere is unactuated: ``u`` is there for the face every robot shares,
+    ``dynamics(p, state, u)``, and must be ``None``.
+    """
+    if u is not None:
+        raise ValueError(f"the sphere has no input: u must be None, got {u!r}")
     f_n, f_t, du = contact_forces(p, s)
     force = jnp.concatenate([f_t, f_n[..., None]], -1)
     torque = jnp.cross(_cp(p, s.c), force)
@@ -113,3 +120,11 @@ def dynamics(p: Params, s: State) -> State:
     omega_q = jnp.concatenate([jnp.zeros_like(s.w[..., :1]), s.w], -1)
     dq = 0.5 * quat_mul(omega_q, s.q)
     return State(c=s.v, q=dq, v=dv, w=dw, u=du)
+
+
+def energy(p: Params, s: State):
+    """The sphere's mechanical energy ``m |v|^2 / 2 + I |w|^2 / 2 + m g c_z`` (J), zero at rest
+    on the undeformed ground's plane at height 0; the energy stored in the ground's deformation
+    is not included, so in contact it is not conserved (the contact dissipates, (2.22))."""
+    return (0.5 * p.m * jnp.sum(s.v**2, -1) + 0.5 * p.I * jnp.sum(s.w**2, -1)
+            + p.m * p.g * s.c[..., 2])

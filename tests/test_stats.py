@@ -4,6 +4,7 @@ Pareto fronts."""
 from __future__ import annotations
 
 import math
+import re
 
 import jax
 import numpy as np
@@ -190,3 +191,37 @@ def test_step_settling_time_counts_nan_as_outside():
     assert settling_time(t, y, 0.0, 1.0, band=0.02) == t[7]
     assert settling_time(t[:6], y[:6], 0.0, 1.0, band=0.02) == t[4]
     assert settling_time(t, np.r_[y[:10], 2.0], 0.0, 1.0) == np.inf
+
+
+# the ways the docs quote a McNemar comparison: discordant counts b, c and the printed p
+_QUOTED_P = (
+    r"(\d+) / (\d+); p = ({num})",
+    r"(\d+) / (\d+) \((?:exact McNemar )?p = ({num})\)",
+    r"(\d+) vs (\d+)(?: discordant)?, (?:exact McNemar )?p = ({num})",
+    r"(\d+) against (\d+) draws, exact McNemar p = ({num})",
+    r"(\d+) draws recovered only by it, (\d+) only by the hand-tuned set; exact McNemar "
+    r"p = ({num})",
+)
+
+
+def test_every_mcnemar_p_quoted_in_the_docs_is_the_exact_test():
+    """Each p-value the docs quote with its discordant counts is the exact (binomial) McNemar
+    p of those counts, to the digits printed (the chi-square approximation gave e.g. 0.39
+    for 13 vs 9, where the exact test gives 0.52)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    num = r"[0-9.]+(?:e[−-]\d+)?"
+    found = []
+    for f in sorted((root / "docs").glob("*.md")) + [root / "README.md"]:
+        text = " ".join(f.read_text().split())
+        for pat in _QUOTED_P:
+            for m in re.finditer(pat.format(num=num), text):
+                found.append((f.name, int(m.group(1)), int(m.group(2)), m.group(3)))
+    assert len(found) >= 19, found       # every quote in docs/balancer3d, hardware and results
+    for name, b, c, txt in found:
+        printed = float(txt.replace("−", "-"))
+        digits = len(txt.split("e")[0].replace("−", "").replace(".", "").lstrip("0"))
+        half_unit = 0.5 * 10.0 ** (math.floor(math.log10(printed)) - digits + 1)
+        exact = stats.mcnemar_exact_p(b, c)
+        assert abs(exact - printed) <= half_unit * (1 + 1e-9), (name, b, c, txt, exact)

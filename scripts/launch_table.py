@@ -68,7 +68,7 @@ def main(argv=None) -> int:
             continue
         row, res, seed, disp = found
         rows.append(row)
-        xi = float(res.summary["landing_capture_error_m"])
+        xi = float(res.summary.landing_capture_error_m)
         rec.append({"hop_length_m": L, "eta_d": list(row[1]), "launch_pole": pole, "seed": seed,
                     "hop_m": res.hop_length_m, "xi_m": xi, "displacement_m": disp,
                     "hops_simulated": res.hops_simulated, "wall_time_s": res.wall_time_s})

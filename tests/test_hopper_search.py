@@ -272,3 +272,18 @@ def test_five_variable_search_keeps_the_pole_in_its_range():
         search_launch(jac_fn, 0.5, x0=0.5 * (lo + hi), progress=False, pole_range=(5.0, 25.0))
     with pytest.raises(ValueError, match="pole_range"):
         search_launch(jac_fn, 0.5, progress=False, pole_range=(25.0, 5.0))
+
+
+def test_a_hop_function_missing_a_field_the_search_reads_is_refused_by_name():
+    """A mapping returned by one's own hop function must hold every field the search reads."""
+    jac_fn, _ = _fake_hops(0.5)
+
+    def partial(etas):
+        summ, jac = jac_fn(etas)
+        return {k: v for k, v in summ.items() if k != "rebalanced"}, jac
+
+    with pytest.raises(ValueError, match=r"missing fields \['rebalanced'\]"):
+        search_launch(partial, 0.5, seed=0, starts=1, progress=False)
+    with pytest.raises(TypeError, match="HopSummary or a mapping"):
+        search_launch(lambda e: (list(jac_fn(e)[0].values()), jac_fn(e)[1]), 0.5, seed=0,
+                      starts=1, progress=False)

@@ -361,10 +361,12 @@ def test_plan_batch_falls_back_to_the_next_launch_for_targets_not_reached(monkey
 def test_a_search_that_requires_the_band_only_succeeds_inside_it():
     """``search_launch(require_band=True)``'s success test: a hop within tol that rebalances
     but lands outside the band is not a success; inside it is."""
+    from jaxbal.hopsim import HopSummary
     from jaxbal.optimise import launch as ol
 
-    s = {"rebalanced": [True, True], "hop_length_m": [0.5004, 0.5004],
-         "landing_capture_error_m": [0.012, -0.002]}
+    s = HopSummary(**dict.fromkeys(HopSummary._fields))._replace(
+        rebalanced=np.array([True, True]), hop_length_m=np.array([0.5004, 0.5004]),
+        landing_capture_error_m=np.array([0.012, -0.002]))
     assert ol._ok(s, 0, 0.5, 1e-3) and ol._ok(s, 1, 0.5, 1e-3)
     assert not ol._ok(s, 0, 0.5, 1e-3, mh.QUICK_XI) and ol._ok(s, 1, 0.5, 1e-3, mh.QUICK_XI)
 

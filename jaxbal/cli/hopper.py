@@ -108,9 +108,9 @@ def _recheck(params, sim, eta, hop_length, pole) -> dict:
         save_every=100, checkpoint=False)))()
     return {"h_s": sim["h"], "period_s": sim["period"],
             "launch_duration_s": sim["launch_duration"],
-            "hop_length_m": float(summ["hop_length_m"]),
-            "rebalanced": bool(summ["rebalanced"]),
-            "landing_capture_error_m": float(summ["landing_capture_error_m"])}
+            "hop_length_m": float(summ.hop_length_m),
+            "rebalanced": bool(summ.rebalanced),
+            "landing_capture_error_m": float(summ.landing_capture_error_m)}
 
 
 def _plan_record(pl) -> dict:

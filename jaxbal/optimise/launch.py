@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from typing import Any, NamedTuple
 
 import jax
@@ -45,7 +46,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxbal import logs, parallel
-from jaxbal.hopsim import THESIS_ETA, continue_hop, default_settings, hop_summary, simulate_hop
+from jaxbal.hopsim import (
+    THESIS_ETA,
+    HopSummary,
+    continue_hop,
+    default_settings,
+    hop_summary,
+    simulate_hop,
+)
 from jaxbal.robots import hopper2d as hop
 
 __all__ = ["THESIS_BOX", "LaunchSearchResult", "make_hop_fn", "sample_box", "search_launch",
@@ -66,7 +74,7 @@ class LaunchSearchResult(NamedTuple):
     wall_time_s: float
     history: list
     message: str
-    summary: dict
+    summary: HopSummary | None  # the chosen hop's summary (None when no hop was chosen)
 
 
 def sample_box(rng: np.random.Generator, n: int, scale: float = 2.0) -> np.ndarray:
@@ -141,7 +149,7 @@ def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balan
     def residuals(e, max_launch, t_sim):
         run = run_of(e, max_launch, t_sim)
         s = hop_summary(params, run)
-        return jnp.stack([s["hop_length_m"], s["landing_capture_error_m"]]), (run, s)
+        return jnp.stack([s.hop_length_m, s.landing_capture_error_m]), (run, s)
 
     def with_jac(eta):
         if jac_horizon is None:
@@ -155,7 +163,7 @@ def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balan
         rest = (n_total - n_short) * period
         summ = hop_summary(params, continue_hop(params, run, rest, h=h, period=period,
                                                 save_every=save_every))
-        late = ~short["landed"]  # not down within the horizon: no derivative
+        late = ~short.landed  # not down within the horizon: no derivative
         return summ, jnp.where(late, jnp.nan, jac)
 
     # both split their batch over all local devices and all processes (jaxbal.parallel)
@@ -166,16 +174,39 @@ def make_hop_fn(params: hop.HopperParams, *, hop_length: float = 0.5, pole_balan
 def _success(s, target, tol, band=None) -> bool:
     """One hop's summary ``s`` (scalars) is a success: it rebalances, its length is within
     ``tol`` of ``target`` and, with ``band``, its capture error lies in the band."""
-    ok = bool(s["rebalanced"]) and abs(float(s["hop_length_m"]) - target) <= tol
+    ok = bool(s.rebalanced) and abs(float(s.hop_length_m) - target) <= tol
     if band is not None:
-        ok = ok and band[0] <= float(s["landing_capture_error_m"]) <= band[1]
+        ok = ok and band[0] <= float(s.landing_capture_error_m) <= band[1]
     return ok
+
+
+_NEEDED = ("hop_length_m", "landing_capture_error_m", "rebalanced", "landed", "hop_possible")
+
+
+def _as_summary(summary) -> HopSummary:
+    """A batch's summary as a :class:`~jaxbal.hopsim.HopSummary` of NumPy arrays. A hop function
+    of one's own may return a mapping instead: it must hold the fields the searches read
+    (``_NEEDED``); fields it leaves out are None in the record."""
+    if not isinstance(summary, HopSummary):
+        if not isinstance(summary, Mapping):
+            raise TypeError(f"a hop function must return a HopSummary or a mapping of its fields, "
+                            f"got {type(summary).__name__}")
+        unknown = sorted(set(summary) - set(HopSummary._fields))
+        missing = [k for k in _NEEDED if k not in summary]
+        if unknown or missing:
+            raise ValueError(f"hop summary: unknown fields {unknown}, missing fields {missing}")
+        summary = HopSummary(**{f: summary.get(f) for f in HopSummary._fields})
+    return jax.tree_util.tree_map(np.asarray, summary)
+
+
+def _row(summary: HopSummary, i) -> HopSummary:
+    """Hop ``i`` of a batch's summary (every field indexed)."""
+    return jax.tree_util.tree_map(lambda v: v[i], summary)
 
 
 def _ok(summary, i, target, tol, band=None):
     """:func:`_success` of hop ``i`` of a batch's summary."""
-    keys = ("rebalanced", "hop_length_m", "landing_capture_error_m")
-    return _success({k: summary[k][i] for k in keys}, target, tol, band)
+    return _success(_row(summary, i), target, tol, band)
 
 
 def random_search(batch_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
@@ -189,18 +220,18 @@ def random_search(batch_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
     best = None
     while used < max_hops:
         etas = sample_box(rng, batch, scale)
-        summ = jax.tree_util.tree_map(np.asarray, batch_fn(jnp.asarray(etas)))
+        summ = _as_summary(batch_fn(jnp.asarray(etas)))
         for i in range(batch):
             used += 1
-            err = float(summ["hop_length_m"][i]) - target
-            hist.append({"hops": used, "error_m": err, "rebalanced": bool(summ["rebalanced"][i])})
-            if summ["rebalanced"][i] and (best is None or abs(err) < abs(best[1])):
-                best = (etas[i], err, {k: v[i] for k, v in summ.items()})
+            err = float(summ.hop_length_m[i]) - target
+            hist.append({"hops": used, "error_m": err, "rebalanced": bool(summ.rebalanced[i])})
+            if summ.rebalanced[i] and (best is None or abs(err) < abs(best[1])):
+                best = (etas[i], err, _row(summ, i))
             if _ok(summ, i, target, tol):
-                return LaunchSearchResult(True, etas[i], float(summ["hop_length_m"][i]), err,
+                return LaunchSearchResult(True, etas[i], float(summ.hop_length_m[i]), err,
                                           True, used, time.perf_counter() - t0, hist,
-                                          "success", {k: v[i] for k, v in summ.items()})
-    eta, err, s = best if best else (None, math.inf, {})
+                                          "success", _row(summ, i))
+    eta, err, s = best if best else (None, math.inf, None)
     return LaunchSearchResult(False, eta, target + err, err, best is not None, used,
                               time.perf_counter() - t0, hist,
                               f"no hop within {tol * 1e3:g} mm in {used} trials", s)
@@ -208,9 +239,9 @@ def random_search(batch_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
 
 def _sane(summary, i, target) -> bool:
     """A hop worth refining: it landed, with finite numbers, within 10 cm of the target."""
-    r = float(summary["hop_length_m"][i]) - target
-    xi = float(summary["landing_capture_error_m"][i])
-    return (bool(summary["landed"][i]) and bool(summary["hop_possible"][i])
+    r = float(summary.hop_length_m[i]) - target
+    xi = float(summary.landing_capture_error_m[i])
+    return (bool(summary.landed[i]) and bool(summary.hop_possible[i])
             and math.isfinite(r) and math.isfinite(xi) and abs(r) < 0.1 and abs(xi) < 0.3)
 
 
@@ -361,22 +392,22 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
     best = None
 
     def key(summ_i):
-        return (not bool(summ_i["rebalanced"]), abs(float(summ_i["hop_length_m"]) - target))
+        return (not bool(summ_i.rebalanced), abs(float(summ_i.hop_length_m) - target))
 
     for _ in range(max_rounds):
         summ, jac = jac_fn(jnp.asarray(etas))
-        summ = jax.tree_util.tree_map(np.asarray, summ)
+        summ = _as_summary(summ)
         jac = np.asarray(jac)
         used += starts
         if bar is not None:
             bar.update(starts)
         done = None
         for i in range(starts):
-            si = {k: v[i] for k, v in summ.items()}
-            err = float(si["hop_length_m"]) - target
+            si = _row(summ, i)
+            err = float(si.hop_length_m) - target
             hist.append({"hops": used, "stage": "newton" if age[i] else "start", "error_m": err,
-                         "capture_error_m": float(si["landing_capture_error_m"]),
-                         "rebalanced": bool(si["rebalanced"]),
+                         "capture_error_m": float(si.landing_capture_error_m),
+                         "rebalanced": bool(si.rebalanced),
                          "eta": [float(x) for x in etas[i]]})
             if np.isfinite(err) and (best is None or key(si) < key(best[1])):
                 best = (etas[i].copy(), si)
@@ -385,13 +416,13 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                 done = i
         if done is not None:
             if require_band:      # the success, not a closer hop that lands outside the band
-                best = (etas[done].copy(), {k: v[done] for k, v in summ.items()})
+                best = (etas[done].copy(), _row(summ, done))
             break
         for i in range(starts):
             sane = _sane(summ, i, target) and np.all(np.isfinite(jac[i]))
             if sane:
-                r, j = band_residual(float(summ["hop_length_m"][i]) - target,
-                                     float(summ["landing_capture_error_m"][i]), jac[i],
+                r, j = band_residual(float(summ.hop_length_m[i]) - target,
+                                     float(summ.landing_capture_error_m[i]), jac[i],
                                      capture_band)
                 anchor[i] = (etas[i].copy(), r, j)
                 m = _merit(r)
@@ -440,23 +471,23 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
     if best is None:
         return LaunchSearchResult(False, None, math.nan, math.inf, False, used, wall, hist,
                                   f"no launch state among {used} simulated hops gave a hop "
-                                  "(every launch failed or the robot fell before landing)", {})
+                                  "(every launch failed or the robot fell before landing)", None)
     eta, s = best
-    hl = float(s["hop_length_m"])
+    hl = float(s.hop_length_m)
     success = _success(s, target, tol, capture_band if require_band else None)
     if success:
         msg = "success"
-    elif bool(s["rebalanced"]) and abs(hl - target) <= tol:
+    elif bool(s.rebalanced) and abs(hl - target) <= tol:
         msg = (f"no hop within {tol * 1e3:g} mm of {target} m landed with xi inside "
                f"{tuple(capture_band)} m after {used} hops (best: xi = "
-               f"{float(s['landing_capture_error_m']):+.4f} m)")
-    elif bool(s["rebalanced"]):
+               f"{float(s.landing_capture_error_m):+.4f} m)")
+    elif bool(s.rebalanced):
         msg = (f"best rebalancing hop {hl:.4f} m misses {target} m by more than "
                f"{tol * 1e3:g} mm after {used} hops")
     else:
         msg = (f"no rebalancing hop within {tol * 1e3:g} mm of {target} m after {used} hops; "
                f"the closest hop ({hl:.4f} m) falls after landing")
-    return LaunchSearchResult(success, np.asarray(eta), hl, hl - target, bool(s["rebalanced"]),
+    return LaunchSearchResult(success, np.asarray(eta), hl, hl - target, bool(s.rebalanced),
                               used, wall, hist, msg, s)
 
 
@@ -470,5 +501,6 @@ def to_json(res: LaunchSearchResult) -> dict[str, Any]:
     return to_jsonable({"success": res.success, "eta": res.eta, "hop_length_m": res.hop_length_m,
                         "error_m": res.error_m, "rebalanced": res.rebalanced,
                         "hops_simulated": res.hops_simulated, "wall_time_s": res.wall_time_s,
-                        "message": res.message, "summary": res.summary,
+                        "message": res.message,
+                        "summary": {} if res.summary is None else dict(res.summary),
                         "history": res.history})

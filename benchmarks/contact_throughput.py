@@ -55,6 +55,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _timing import time_in_place
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -467,16 +468,7 @@ def numba_peer(repeats: int) -> dict:
         for B in (1, 64):
             q, dq, u = plant_initial(B)
             X0 = np.concatenate([q, dq, u[:, None]], 1)
-            t0 = time.perf_counter()
-            fn(X0.copy(), 2, PLANT_DT)
-            comp = time.perf_counter() - t0
-            times = []
-            for _ in range(repeats):
-                X = X0.copy()
-                t0 = time.perf_counter()
-                fn(X, PLANT_STEPS, PLANT_DT)
-                times.append(time.perf_counter() - t0)
-            run = statistics.median(times)
+            comp, _, run, X = time_in_place(fn, X0, PLANT_STEPS, PLANT_DT, repeats, 2)
             out[f"plant_b{B}_{label}"] = {
                 "compile_s": comp, "run_s": run, "batch": B,
                 "per_step_ns": run / (B * PLANT_STEPS) * 1e9, "final_q": X[:, :4].tolist()}

@@ -73,11 +73,9 @@ def main(argv=None) -> int:
     res["machine"] = {"platform": platform.platform(), "cpu_count": os.cpu_count(),
                       "jax": jax.__version__}
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    from jaxbal.io import dumps  # strict JSON: no NaN/Infinity literals
+    from jaxbal.io import write_json
 
-    text = dumps(res, indent=2)
-    with open(args.json, "w") as fh:
-        fh.write(text)
+    write_json(args.json, res, indent=2)  # strict JSON, via a temporary name
     print(f"gradient / forward: jacfwd x{res['ratio_jacfwd_over_forward']:.2f}, "
           f"reverse x{res['ratio_grad_over_forward']:.2f}, search Jacobian "
           f"x{res['ratio_search_jacobian_over_forward']:.2f}")

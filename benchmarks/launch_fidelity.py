@@ -23,7 +23,6 @@ Usage: ``python benchmarks/launch_fidelity.py [--json FILE] [--track 20,40,60] [
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -158,12 +157,9 @@ def main(argv=None) -> int:
     for r in rows:
         print(_fmt(r))
     if a.json:
-        from jaxbal.io import dumps
+        from jaxbal.io import write_json
 
-        tmp = a.json + ".tmp"
-        with open(tmp, "w") as f:
-            f.write(dumps({"thesis": THESIS, "rows": rows}, indent=1))
-        os.replace(tmp, a.json)
+        write_json(a.json, {"thesis": THESIS, "rows": rows}, indent=1)
     return 0
 
 

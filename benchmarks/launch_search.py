@@ -97,11 +97,9 @@ def hop_map(params, args) -> int:
            "within_1mm_fraction": float(np.mean(ok & (np.abs(hl - args.target) <= 1e-3))),
            "base_eta": base.tolist(), "q1_range": [q1[0], q1[-1]],
            "dq2_range": [dq2[0], dq2[-1]], "precision": "float64"}
-    from jaxbal.io import dumps  # strict JSON: no NaN/Infinity literals
+    from jaxbal.io import dumps, write_json
 
-    text = dumps(out, indent=2)
-    with open(args.json, "w") as fh:
-        fh.write(text)
+    write_json(args.json, out, indent=2)  # strict JSON, via a temporary name
     print(dumps(out))
     return 0
 
@@ -157,11 +155,9 @@ def box_rate(params, args) -> int:
     from jaxbal.io import to_jsonable
 
     out = to_jsonable(out)  # no success: the medians are "inf", as jaxbal's JSON writes them
-    from jaxbal.io import dumps  # strict JSON: no NaN/Infinity literals
+    from jaxbal.io import dumps, write_json
 
-    text = dumps(out, indent=2)
-    with open(args.json, "w") as fh:
-        fh.write(text)
+    write_json(args.json, out, indent=2)  # strict JSON, via a temporary name
     print(dumps(out))
     return 0
 
@@ -274,11 +270,9 @@ def main(argv=None) -> int:
         "runs": rows, "precision": "float64",
     }
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    from jaxbal.io import dumps  # strict JSON: no NaN/Infinity literals
+    from jaxbal.io import write_json
 
-    text = dumps(out, indent=2)
-    with open(args.json, "w") as fh:
-        fh.write(text)
+    write_json(args.json, out, indent=2)  # strict JSON, via a temporary name
     print(f"median hops: gradient {out['gradient_hops_median']}, trial and error "
           f"{out['trial_hops_median']} (x{out['hops_ratio_trial_over_gradient']:.1f}, bootstrap "
           f"95 % interval {out['hops_ratio_bootstrap_95ci'][0]:.1f}"

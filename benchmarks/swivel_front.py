@@ -110,11 +110,9 @@ def main(argv=None) -> int:
            "held_out_sets_beating_hand_tuned_on_both": dominates,
            "wall_s": {"grid": t_grid, "held_out": t_check}, "precision": "float64"}
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    from jaxbal.io import dumps  # strict JSON: no NaN/Infinity literals
+    from jaxbal.io import write_json
 
-    text = dumps(out, indent=2)
-    with open(args.json, "w") as fh:
-        fh.write(text)
+    write_json(args.json, out, indent=2)  # strict JSON, via a temporary name
 
     fig, ax = plt.subplots(figsize=(7.5, 5.0))
     k1s = np.array([float(k.split("_")[0]) for k in names[2:]])

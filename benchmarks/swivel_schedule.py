@@ -132,11 +132,9 @@ def main(argv=None) -> int:
            "pick": pick,
            "held_out": {"n": args.n_check, "seed": args.check_seed, "wall_s": t_check,
                         "settle_resolution_s": check["dt"], "sets": held}}
-    from jaxbal.io import dumps  # strict JSON: no NaN/Infinity literals
+    from jaxbal.io import write_json
 
-    text = dumps(rec, indent=2)
-    with open(args.json, "w") as f:
-        f.write(text)
+    write_json(args.json, rec, indent=2)  # strict JSON, via a temporary name
     print(f"-> {args.json} ({t_train:.0f} s training, {t_check:.0f} s held out)")
     return 0
 

@@ -31,6 +31,7 @@ import time
 import tracemalloc
 
 import numpy as np
+from _timing import time_in_place
 
 T_FINAL, DT, POLE = 3.0, 1e-3, 7.0
 N_STEPS = int(round(T_FINAL / DT))
@@ -176,17 +177,9 @@ def time_numba(q, dq, repeats):
     Y0 = np.concatenate([q, dq], 1)
     for label, par in (("parallel", True), ("serial", False)):
         fn = numba.njit(parallel=par)(integrate)
-        t0 = time.perf_counter()
-        fn(Y0.copy(), 1, DT)
-        comp = time.perf_counter() - t0
-        times = []
-        for _ in range(repeats):
-            Y = Y0.copy()
-            t0 = time.perf_counter()
-            fn(Y, N_STEPS, DT)
-            times.append(time.perf_counter() - t0)
-        out[label] = {"compile_s": comp, "run_s": times, "run_median_s": statistics.median(times),
-                      "steps_per_s": Y0.shape[0] * N_STEPS / statistics.median(times),
+        comp, times, med, Y = time_in_place(fn, Y0, N_STEPS, DT, repeats)
+        out[label] = {"compile_s": comp, "run_s": times, "run_median_s": med,
+                      "steps_per_s": Y0.shape[0] * N_STEPS / med,
                       "final_q": Y[:, :2]}
     return out
 
@@ -347,11 +340,9 @@ def main(argv=None) -> int:
                   "repeats": args.repeats}
     r["process_peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    from jaxbal.io import dumps  # strict JSON: no NaN/Infinity literals
+    from jaxbal.io import write_json
 
-    text = dumps(r, indent=2)
-    with open(args.json, "w") as fh:
-        fh.write(text)
+    write_json(args.json, r, indent=2)  # strict JSON, via a temporary name
     print(f"wrote {args.json}")
     return 0
 

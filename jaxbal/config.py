@@ -15,8 +15,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
-__all__ = ["ConfigError", "Field", "CONFIG_DIR", "read_toml", "validate_table", "config_path",
-           "read_gravity_and_table", "is_concrete", "shipped_configs"]
+__all__ = ["ConfigError", "Field", "CONFIG_DIR", "read_toml", "validate_table", "validate_switches",
+           "config_path", "read_gravity_and_table", "is_concrete", "shipped_configs"]
 
 #: The parameter sets shipped with jaxbal: package data ``jaxbal/configs/*.toml``, found through
 #: :mod:`importlib.resources` so that they resolve in a checkout and in an installed wheel alike.
@@ -125,6 +125,22 @@ def validate_table(
             raise ConfigError(f"{where}: required field '{name}' is missing ({rule.doc})")
         out[name] = _check_number(where, name, table[name], rule)
     return out
+
+
+def validate_switches(table: Mapping[str, Any] | None, known: tuple[str, ...],
+                      where: str) -> dict[str, bool]:
+    """Check a table of on/off switches (each ``true``/``false``, names from ``known``) and
+    return the switches it sets (absent means the caller's default)."""
+    if table is not None and not isinstance(table, Mapping):
+        raise ConfigError(f"{where}: expected a table, got {table!r}")
+    table = dict(table or {})
+    bad = sorted(set(table) - set(known))
+    if bad:
+        raise ConfigError(f"{where}: unknown field '{bad[0]}' (known: {known})")
+    for k, val in table.items():
+        if not isinstance(val, bool):
+            raise ConfigError(f"{where}: field '{k}' must be true/false, got {val!r}")
+    return table
 
 
 def read_gravity_and_table(data: Mapping[str, Any], where: str, table: str) -> tuple[float, Any]:

@@ -56,7 +56,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from jaxbal.config import ConfigError, Field, read_toml, validate_table
+from jaxbal.config import ConfigError, Field, read_toml, validate_switches, validate_table
 from jaxbal.integrate import Trajectory, sampled_rollout
 from jaxbal.robots import balancer2d as b2d
 
@@ -235,14 +235,8 @@ def load_hardware(path: str | Path = "hardware") -> tuple[HardwareParams, Chain,
     eff = v["gearbox"]["efficiency"]
     if eff > 1:
         raise ConfigError(f"{where} [gearbox]: field 'efficiency' must be <= 1, got {eff}")
-    chain_t = data.get("chain") or {}
-    bad = sorted(set(chain_t) - set(_CHAIN_KEYS))
-    if bad:
-        raise ConfigError(f"{where} [chain]: unknown field '{bad[0]}' (known: {_CHAIN_KEYS})")
-    for k, val in chain_t.items():
-        if not isinstance(val, bool):
-            raise ConfigError(f"{where} [chain]: field '{k}' must be true/false, got {val!r}")
-    chain = Chain(**{k: bool(chain_t.get(k, False)) for k in _CHAIN_KEYS}, servo_side=side)
+    chain_t = validate_switches(data.get("chain"), _CHAIN_KEYS, f"{where} [chain]")
+    chain = Chain(**{k: chain_t.get(k, False) for k in _CHAIN_KEYS}, servo_side=side)
     m, gb, enc = v["motor"], v["gearbox"], v["encoders"]
     N = gb["ratio"]
     f = lambda x: jnp.asarray(x, dtype=jnp.result_type(float))  # noqa: E731

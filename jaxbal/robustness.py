@@ -38,7 +38,7 @@ import numpy as np
 from jaxbal import hardware as hwm
 from jaxbal import logs, parallel, stats
 from jaxbal.commands import Command
-from jaxbal.config import ConfigError, Field, read_toml, validate_table
+from jaxbal.config import ConfigError, Field, read_toml, validate_switches, validate_table
 from jaxbal.control import baselines as bl
 from jaxbal.control import bias_robust as br
 from jaxbal.integrate import horizon_steps
@@ -126,12 +126,7 @@ def parse_sweep(data: dict, where: str) -> SweepConfig:
     side = chain.pop("servo_side", "joint")
     if side not in ("joint", "motor"):
         raise ConfigError(f"{where} [chain]: servo_side must be 'joint' or 'motor', got {side!r}")
-    bad = sorted(set(chain) - set(_CHAIN))
-    if bad:
-        raise ConfigError(f"{where} [chain]: unknown field '{bad[0]}' (known: {_CHAIN})")
-    for k, v in chain.items():
-        if not isinstance(v, bool):
-            raise ConfigError(f"{where} [chain]: field '{k}' must be true/false, got {v!r}")
+    chain = validate_switches(chain, _CHAIN, f"{where} [chain]")
     kw = {k: (int(v) if k in _INTS else v) for k, v in vals.items()}
     kw.update({k: v for k, v in strs.items() if k != "kind"})
     kw.update({k: chain.get(k, getattr(defaults, k)) for k in _CHAIN})

@@ -85,3 +85,19 @@ def test_report_metrics_keep_every_value_of_short_lists_and_count_long_ones():
     assert _fmt(nine) == "[" + ", ".join(["0.5043"] * 9) + "]"
     long = [float(k) for k in range(40)]
     assert _fmt(long) == "[0, 1, 2, 3, 4, 5, …, 38, 39] (40 values)"
+
+
+def test_a_switch_table_is_refused_by_field_and_value():
+    """``validate_switches``: the switches set are returned as given; an unknown name, a value
+    that is not true/false and a table that is not a table are refused, naming what is wrong."""
+    from jaxbal.config import validate_switches
+
+    known = ("quantise", "motor")
+    assert validate_switches(None, known, "f [chain]") == {}
+    assert validate_switches({"motor": False}, known, "f [chain]") == {"motor": False}
+    with pytest.raises(ConfigError, match=r"f \[chain\]: unknown field 'observer'"):
+        validate_switches({"observer": True}, known, "f [chain]")
+    with pytest.raises(ConfigError, match=r"field 'motor' must be true/false, got 1"):
+        validate_switches({"motor": 1}, known, "f [chain]")
+    with pytest.raises(ConfigError, match="expected a table"):
+        validate_switches(3, known, "f [chain]")

@@ -181,6 +181,76 @@ def test_keep_leaves_values_and_derivatives_unchanged():
     assert bool(jnp.isnan(bad[0])) and bool(jnp.all(bad[1:] == x[1:]))  # a diverged state shows
 
 
+def test_kept_values_are_computed_once_in_the_compiled_code():
+    """Ten sines read by twenty products: XLA recomputes a cheap consumer's inputs back to the
+    last expensive op, so without ``keep`` the sines stand in several fusions; kept, the
+    compiled loop body has a single sine (the packed buffer). (Under ``vmap`` XLA splits the
+    kept sine into a fusion per column, each computing its own column, so the count of sine
+    instructions does not measure recomputation there.)"""
+    import re
+
+    from jaxbal._fusion import keep
+
+    def body(y, kept):
+        s = jnp.sin(jnp.concatenate([y, y + 1.0]))
+        s = keep(tuple(s[i] for i in range(10)), y[0]) if kept else tuple(s)
+        out = [s[i] * s[j] + s[j] / (1.0 + y[i % 5] ** 2) for i in range(10) for j in (i, 9 - i)]
+        return y + 1e-3 * jnp.stack([sum(out[k::5]) for k in range(5)])
+
+    def n_sines(kept):
+        f = lambda y: jax.lax.fori_loop(0, 10, lambda i, y: body(y, kept), y)  # noqa: E731
+        text = jax.jit(f).lower(jnp.ones(5)).compile().as_text()
+        return len(re.findall(r" sine\(", text))
+
+    assert n_sines(True) == 1
+    assert n_sines(False) > 1
+
+
+def test_sincos_is_sin_and_cos_to_two_units_in_the_last_place():
+    """The polynomial sincos against NumPy's sin and cos (correctly rounded to within an ulp)
+    on a dense grid of joint-angle magnitudes and random draws: within 2 ulps, sin^2 + cos^2 = 1
+    to 3 ulps, exact at 0, and its derivatives are (cos, -sin) of the same values."""
+    from jaxbal._fusion import sincos
+
+    rng = np.random.default_rng(0)
+    x = np.concatenate([np.linspace(-60.0, 60.0, 1_200_001), rng.normal(0.0, 3.0, 200_000),
+                        rng.uniform(-1e6, 1e6, 10_000), [np.pi / 4, -np.pi / 4, 1e-300]])
+    s, c = (np.asarray(v) for v in jax.jit(sincos)(x))
+    for got, ref in ((s, np.sin(x)), (c, np.cos(x))):
+        assert np.max(np.abs(got - ref) / np.spacing(np.abs(ref))) <= 2.0
+    assert np.max(np.abs(s * s + c * c - 1.0)) <= 3 * np.spacing(1.0)
+    assert tuple(float(v) for v in sincos(0.0)) == (0.0, 1.0)
+    t = jnp.linspace(-7.0, 7.0, 29)
+    (s0, c0), (ds, dc) = jax.jvp(sincos, (t,), (jnp.ones_like(t),))
+    np.testing.assert_array_equal(ds, c0)
+    np.testing.assert_array_equal(dc, -s0)
+    np.testing.assert_array_equal(jax.grad(lambda u: jnp.sum(sincos(u)[0]))(t), c0)
+
+
+def test_atan2_is_numpys_to_two_units_in_the_last_place():
+    """The rational atan2 against NumPy's on random points of every quadrant, near the axes and
+    the diagonals, and on the axes: within 2 ulps, the signs of zeros kept, 0 at the origin;
+    its derivative is ``(x dy - y dx) / (x^2 + y^2)``."""
+    from jaxbal._fusion import atan2
+
+    rng = np.random.default_rng(1)
+    n = 400_000
+    y = np.concatenate([rng.normal(size=n), 1e-9 * rng.normal(size=n), rng.normal(size=n),
+                        [0.0, -0.0, 0.0, -0.0, 1.0, -1.0, 2.0, -2.0]])
+    x = np.concatenate([rng.normal(size=n), rng.normal(size=n), 1e-9 * rng.normal(size=n),
+                        [1.0, 1.0, -1.0, -1.0, 0.0, 0.0, 2.0, -2.0]])
+    y[:1000] = x[:1000] * (1 + 1e-12 * rng.normal(size=1000))   # near the diagonal
+    got, ref = np.asarray(jax.jit(atan2)(y, x)), np.arctan2(y, x)
+    assert np.max(np.abs(got - ref) / np.spacing(np.abs(ref))) <= 2.0
+    np.testing.assert_array_equal(np.signbit(got), np.signbit(ref))
+    assert float(atan2(0.0, 0.0)) == 0.0
+    yy, xx = jnp.array([0.3, -2.0, 5.0]), jnp.array([-0.7, -1.0, 0.1])
+    gy, gx = jax.grad(lambda a, b: jnp.sum(atan2(a, b)), argnums=(0, 1))(yy, xx)
+    r2 = xx * xx + yy * yy
+    np.testing.assert_allclose(gy, xx / r2, rtol=1e-15)
+    np.testing.assert_allclose(gx, -yy / r2, rtol=1e-15)
+
+
 def test_sampled_rollout_hooks_default_to_rk4_and_record_what_is_asked():
     """``substep`` given as the RK4 step is the default loop bit for bit; ``observe`` records
     a function of the state and control at the saved instants; ``accumulate`` runs once per

@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxbal._fusion import atan2, sincos
 from jaxbal.config import ConfigError, Field, read_toml, validate_table
 from jaxbal.control import momentum
 from jaxbal.robots import balancer3d as b3
@@ -278,7 +279,7 @@ def terms(p: b3.Params, state: b3.State, command: Command3D, swivel: SwivelGains
     tau_b = (gains.kdd * dot(fr.ddL, fr.B) + gains.kd * dot(fr.dL, fr.B)
              + gains.kp * (dot(fr.L, fr.B) - L_d) + gains.ks * (command.psi_d - pl.psi)
              + c5 * p.g * fr.cos_upper)
-    err_th = jnp.arctan2(s_err, c_err)
+    err_th = atan2(s_err, c_err)
     tau_s = (swivel.k1 * dot(fr.ddL, fr.S) + swivel.k2 * dot(fr.dL, fr.S)
              + swivel.k3 * dot(fr.L, fr.S) + swivel.k4 * err_th)
     tau46 = tau_b * dot(fr.B, fr.J46) + tau_s * dot(fr.S, fr.J46)
@@ -296,9 +297,8 @@ def _bend_law(p: b3.Params, command: Command3D, pole, tracking: bool):
 
 
 def _sincos(a):
-    """``(sin a, cos a)`` from one ``sin`` call."""
-    sc = jnp.sin(jnp.stack([a, a + 0.5 * jnp.pi]))
-    return sc[0], sc[1]
+    """``(sin a, cos a)`` (:func:`jaxbal._fusion.sincos`)."""
+    return sincos(a)
 
 
 def terms_reference(p: b3.Params, state: b3.State, command: Command3D, swivel: SwivelGains,

@@ -50,7 +50,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxbal._fusion import keep
+from jaxbal._fusion import atan2, keep, sincos
 from jaxbal.config import (
     Field,
     read_gravity_and_table,
@@ -460,9 +460,10 @@ def _float_zero(x):
 
 
 def _trig(y):
-    """``(sin q_i, cos q_i)`` of y = (q1, ..., q5) from one ``sin`` call (``cos q = sin(q + pi/2)``)."""
-    sc = jnp.sin(jnp.concatenate([y, y + 0.5 * jnp.pi]))
-    return tuple(sc[i] for i in range(5)), tuple(sc[5 + i] for i in range(5))
+    """``(sin q_i, cos q_i)`` of y = (q1, ..., q5) (:func:`jaxbal._fusion.sincos`, vectorised
+    arithmetic instead of a math-library call per element)."""
+    s, c = sincos(y)
+    return tuple(s[i] for i in range(5)), tuple(c[i] for i in range(5))
 
 
 class _Axes(NamedTuple):
@@ -653,7 +654,7 @@ def dynamics(p: Params, state: State, tau) -> State:
     """``dy/dt`` and ``d^2y/dt^2`` from (5.24) under the knee forces ``tau = (tau4 + tau6, tau5)``.
 
     Closed forms in the lower body's frame (:func:`_mass_matrix_closed`, :func:`_bias_closed`,
-    one ``sin`` call for all the trigonometry) and an unrolled ``L D L^T`` solve of the 5x5
+    one :func:`jaxbal._fusion.sincos` for all the trigonometry) and an unrolled ``L D L^T`` solve of the 5x5
     ``G^T M G`` (:func:`_ldl_solve`); equal to :func:`dynamics_matrix_form` to rounding.
     """
     y, dy = state.q, state.dq
@@ -752,7 +753,7 @@ def safe_unit(v, eps: float) -> jax.Array:
 
 def _safe_atan2(s, c):
     ok = (s * s + c * c) > 0
-    return jnp.where(ok, jnp.arctan2(jnp.where(ok, s, 0.0), jnp.where(ok, c, 1.0)), 0.0)
+    return jnp.where(ok, atan2(jnp.where(ok, s, 0.0), jnp.where(ok, c, 1.0)), 0.0)
 
 
 def _local_axes(y):

@@ -34,6 +34,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/throughput.py --json $(OUT)/bench_throughput.json
 	$(BIN)/python benchmarks/contact_throughput.py --json $(OUT)/bench_contact.json
 	$(BIN)/python benchmarks/scaling.py --json $(OUT)/bench_scaling.json
+	$(BIN)/python benchmarks/trig_ab.py --json $(OUT)/bench_trig.json
 
 wheel: $(STAMP)
 	$(BIN)/python -m pip wheel --no-deps --no-build-isolation -w dist .

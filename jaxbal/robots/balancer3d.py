@@ -659,21 +659,19 @@ def dynamics(p: Params, state: State, tau) -> State:
     """
     y, dy = state.q, state.dq
     s, c = _trig(y)
-    # the ten sines feed every term below: kept in one buffer (jaxbal._fusion; the closed loop
-    # at B = 256 ran 1.9x faster)
+    # the ten sines feed every term below: kept in one buffer (jaxbal._fusion;
+    # docs/performance.md)
     sc = keep(s + c, dy[0])
     ax = _axes(sc[:5], sc[5:])
     I2 = _inertia2(p, ax)
     M = _mass_matrix_closed(p, ax)
     # the two moments feed all five projections, each of which would otherwise repeat the
-    # Newton-Euler sums: kept in one buffer (the closed loop ran 1.2-1.4x faster at B = 1 and
-    # B = 1 000)
+    # Newton-Euler sums: kept in one buffer
     N = _bias_closed(p, ax, I2, dy, anchor=dy[0])
     tau = jnp.asarray(tau, dtype=jnp.result_type(y))
     rhs = [_sub(0, N[0]), _sub(0, N[1]), _sub(0, N[2]), tau[0] - N[3], tau[1] - N[4]]
     # the system's 15 distinct entries and its right-hand side feed the factorisation, both
-    # triangular solves and the five outputs: kept in one buffer (the closed loop at B = 1 000
-    # ran 1.8x faster)
+    # triangular solves and the five outputs: kept in one buffer
     kept = keep(tuple(M[i][j] for i, j in _LOWER5) + tuple(rhs), dy[0])
     Mk = [[None] * 5 for _ in range(5)]
     for (i, j), v in zip(_LOWER5, kept, strict=False):
@@ -876,7 +874,7 @@ def bend_swivel_frame(p: Params, y, dy=None, eps: float = 1e-6) -> BendSwivelFra
     ``dL = g (a1 x c X)`` and ``ddL = g (a1 x c dX)`` (5.28).
     """
     s, c = _trig(y)
-    # kept in one buffer, as in dynamics (the closed loop at B = 256 ran 1.6x faster)
+    # kept in one buffer, as in dynamics
     sc = keep(s + c, y[0] if dy is None else dy[0])
     s, c = sc[:5], sc[5:]
     ax = _axes(s, c)

@@ -233,8 +233,8 @@ def dynamics(params: HopperParams, state: HopperState, tau) -> HopperState:
     f_n, f_t, du = ground_contact_planar(params.contact, -q[..., 1], -dq[..., 1], dq[..., 0],
                                          state.u)
     s1, s2, c1, c2 = sincos2(q1, q2)
-    # the contact forces and the sines feed most of what follows: kept in one buffer (the
-    # plant's loop ran 1.7x faster at B = 1 and B = 64; jaxbal._fusion)
+    # the contact forces and the sines feed most of what follows: kept in one buffer
+    # (jaxbal._fusion; docs/performance.md)
     f_n, f_t, du, s1, s2, c1, c2 = keep((f_n, f_t, du, s1, s2, c1, c2), state.u)
     c12 = c1 * c2 - s1 * s2
     s12 = s1 * c2 + c1 * s2

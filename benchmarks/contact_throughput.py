@@ -236,8 +236,10 @@ def _plant_workloads(quick):
             yield f"plant_b{B}", jax.vmap(plant), tuple(map(jnp.asarray, (q, dq, u))), B
 
 
-def _b3d_workloads(quick):
-    import jax
+def b3d_closed_loop():
+    """The 3D workload: ``(one, y1, starts)``, where ``one(y0)`` is the 5-s closed loop of
+    Table 5.3 case 1 (hand-tuned gains, 1-ms steps) returning its final state and divergence
+    flag, ``y1`` that case's start and ``starts(B)`` B starts perturbed around it (seed 0)."""
     import jax.numpy as jnp
 
     from jaxbal.control import bend_swivel as bs
@@ -253,22 +255,34 @@ def _b3d_workloads(quick):
         s = og.simulate(p, bs.HAND_TUNED, sc, dt=1e-3, T=5.0, save_every=10)
         return s.y[-1], s.diverged
 
+    def starts(B):
+        pert = np.random.default_rng(0).uniform(-0.01, 0.01, (B, 5))
+        pert[:, 0] = 0.0
+        return np.asarray(y1) + pert
+
+    return one, y1, starts
+
+
+def _b3d_workloads(quick):
+    import jax
+    import jax.numpy as jnp
+
+    one, y1, starts = b3d_closed_loop()
     yield "b3d_b1", one, (y1,), 1
     B = 64 if quick else 1000
-    pert = np.random.default_rng(0).uniform(-0.01, 0.01, (B, 5))
-    pert[:, 0] = 0.0
-    yield f"b3d_b{B}", jax.vmap(one), (y1 + jnp.asarray(pert),), B
+    y0s = starts(B)
+    yield f"b3d_b{B}", jax.vmap(one), (jnp.asarray(y0s),), B
     # the same batch as a user runs it through the library: split over every local device
     # (jaxbal's default: one CPU host device per core); the code as filed had one device and no
     # jaxbal.parallel, so there it is the vmapped batch above
     try:
         from jaxbal import parallel
     except ImportError:
-        yield f"b3d_b{B}_batch", jax.vmap(one), (y1 + jnp.asarray(pert),), B
+        yield f"b3d_b{B}_batch", jax.vmap(one), (jnp.asarray(y0s),), B
         return
     run = parallel.sharded(jax.jit(jax.vmap(one)), desc="3D batch")
     run.host_level = True   # timed by _timed_host: batch_map compiles per device on first call
-    yield f"b3d_b{B}_batch", run, (np.asarray(y1) + pert,), B
+    yield f"b3d_b{B}_batch", run, (y0s,), B
 
 
 def _wheel_workloads(quick):

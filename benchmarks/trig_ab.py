@@ -19,12 +19,12 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from contact_throughput import b3d_closed_loop
 
 import jaxbal  # noqa: F401  (float64)
 from jaxbal import _fusion
 from jaxbal.control import bend_swivel as bs
 from jaxbal.io import write_json
-from jaxbal.optimise import gains as og
 from jaxbal.robots import balancer3d as b3
 
 
@@ -43,20 +43,10 @@ def _use(trig: str) -> None:
 
 
 def _program(batch: int):
-    p = b3.load_params()
-    y1 = og.table53_initial()[0]
-
-    def one(y0):
-        z = jnp.zeros(())
-        sc = og.Scenario(y0=y0, psi_d=z, theta_d0=z, rate=z, theta_on=z)
-        s = og.simulate(p, bs.HAND_TUNED, sc, dt=1e-3, T=5.0, save_every=10)
-        return s.y[-1], s.diverged
-
+    one, y1, starts = b3d_closed_loop()
     if batch == 1:
         return jax.jit(one), y1
-    pert = np.random.default_rng(0).uniform(-0.01, 0.01, (batch, 5))
-    pert[:, 0] = 0.0
-    return jax.jit(jax.vmap(one)), y1 + jnp.asarray(pert)
+    return jax.jit(jax.vmap(one)), jnp.asarray(starts(batch))
 
 
 def main(argv=None) -> int:

@@ -137,8 +137,8 @@ _PI_2_LO = 6.123233995736765886130e-17   # pi/2 - fl(pi/2)
 @jax.custom_jvp
 def atan2(y, x):
     """``atan2(y, x)`` in [-pi, pi] elementwise, to within 2 units in the last place of
-    ``numpy.arctan2`` (module docstring), with the sign of ``y`` (a zero's too); at ``x = y = 0``
-it is 0 (with the sign of ``y``).
+    ``numpy.arctan2`` (module docstring), with the sign of ``y`` (a zero's too); at
+    ``x = y = 0`` it is 0 (with the sign of ``y``).
 
     With ``t = min(|x|, |y|) / max(|x|, |y|)`` in [0, 1]: ``a = atan t``, from the rational
     approximation at ``t`` for ``t <= 0.66`` and at ``(t - 1) / (t + 1)`` plus pi/4 above;

@@ -263,7 +263,7 @@ def terms(p: b3.Params, state: b3.State, command: Command3D, swivel: SwivelGains
     fr = b3.bend_swivel_frame(p, y, dy, eps)
     pl = fr.plane
     swivel = blend_gains(swivel, pl.gamma)
-    sd, cd = _sincos(command.theta_d)
+    sd, cd = sincos(command.theta_d)
     bx, by = fr.Bw_x, fr.Bw_y
     ok = (bx * bx + by * by) > 0
     # wrap(theta_d - theta): sin and cos of the difference, (cos theta, sin theta) ~ (-B_y, B_x)
@@ -294,11 +294,6 @@ def _bend_law(p: b3.Params, command: Command3D, pole, tracking: bool):
     gains = momentum.pole_placement(p2, command.psi_d, pole)
     L_d = momentum.desired_momentum(p2, command.psi_d, command.dpsi_d) if tracking else 0.0
     return gains, L_d, p.m2 * p.lc2
-
-
-def _sincos(a):
-    """``(sin a, cos a)`` (:func:`jaxbal._fusion.sincos`)."""
-    return sincos(a)
 
 
 def terms_reference(p: b3.Params, state: b3.State, command: Command3D, swivel: SwivelGains,

@@ -223,14 +223,15 @@ def random_search(batch_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
         summ = _as_summary(batch_fn(jnp.asarray(etas)))
         for i in range(batch):
             used += 1
-            err = float(summ.hop_length_m[i]) - target
-            hist.append({"hops": used, "error_m": err, "rebalanced": bool(summ.rebalanced[i])})
-            if summ.rebalanced[i] and (best is None or abs(err) < abs(best[1])):
-                best = (etas[i], err, _row(summ, i))
-            if _ok(summ, i, target, tol):
-                return LaunchSearchResult(True, etas[i], float(summ.hop_length_m[i]), err,
+            si = _row(summ, i)
+            err = float(si.hop_length_m) - target
+            hist.append({"hops": used, "error_m": err, "rebalanced": bool(si.rebalanced)})
+            if si.rebalanced and (best is None or abs(err) < abs(best[1])):
+                best = (etas[i], err, si)
+            if _success(si, target, tol):
+                return LaunchSearchResult(True, etas[i], float(si.hop_length_m), err,
                                           True, used, time.perf_counter() - t0, hist,
-                                          "success", _row(summ, i))
+                                          "success", si)
     eta, err, s = best if best else (None, math.inf, None)
     return LaunchSearchResult(False, eta, target + err, err, best is not None, used,
                               time.perf_counter() - t0, hist,
@@ -411,12 +412,12 @@ def search_launch(jac_fn, target: float, *, tol: float = 1e-3, seed: int = 0,
                          "eta": [float(x) for x in etas[i]]})
             if np.isfinite(err) and (best is None or key(si) < key(best[1])):
                 best = (etas[i].copy(), si)
-            if _ok(summ, i, target, tol, capture_band if require_band else None) \
-                    and done is None:
-                done = i
+            if done is None and _success(si, target, tol,
+                                         capture_band if require_band else None):
+                done, s_done = i, si
         if done is not None:
             if require_band:      # the success, not a closer hop that lands outside the band
-                best = (etas[done].copy(), _row(summ, done))
+                best = (etas[done].copy(), s_done)
             break
         for i in range(starts):
             sane = _sane(summ, i, target) and np.all(np.isfinite(jac[i]))

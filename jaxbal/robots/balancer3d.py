@@ -18,8 +18,8 @@ forces are ``tau4 + tau6`` and ``tau5`` (5.25). An independent derivation of the
 Jacobians and the Newton–Euler equations projected onto them; :func:`dynamics_matrix_form` solves
 (5.24) with them. :func:`dynamics`, which simulations use, evaluates the same equations as scalar
 closed forms in the lower body's frame with an unrolled ``L D L^T`` solve (no autodiff, no
-LAPACK call, one ``sin`` call); the tests check that the three agree to rounding. The
-controller's robot-plane and momentum terms have the same kind of closed forms
+LAPACK call, one :func:`jaxbal._fusion.sincos`); the tests check that the three agree to
+rounding. The controller's robot-plane and momentum terms have the same kind of closed forms
 (:func:`bend_swivel_frame`). :class:`State` holds ``y`` and ``dy``.
 
 Kinematics (§5.2–5.3, §5.6): bend angle ``psi`` (5.13), bend axis ``B`` (5.14), swivel axis ``S``
@@ -654,8 +654,9 @@ def dynamics(p: Params, state: State, tau) -> State:
     """``dy/dt`` and ``d^2y/dt^2`` from (5.24) under the knee forces ``tau = (tau4 + tau6, tau5)``.
 
     Closed forms in the lower body's frame (:func:`_mass_matrix_closed`, :func:`_bias_closed`,
-    one :func:`jaxbal._fusion.sincos` for all the trigonometry) and an unrolled ``L D L^T`` solve of the 5x5
-    ``G^T M G`` (:func:`_ldl_solve`); equal to :func:`dynamics_matrix_form` to rounding.
+    one :func:`jaxbal._fusion.sincos` for all the trigonometry) and an unrolled ``L D L^T``
+    solve of the 5x5 ``G^T M G`` (:func:`_ldl_solve`); equal to :func:`dynamics_matrix_form`
+    to rounding.
     """
     y, dy = state.q, state.dq
     s, c = _trig(y)
@@ -862,7 +863,7 @@ class BendSwivelFrame(NamedTuple):
 
 def bend_swivel_frame(p: Params, y, dy=None, eps: float = 1e-6) -> BendSwivelFrame:
     """Closed forms of :func:`plane`, :func:`angular_momentum`, :func:`angular_momentum_rates`
-    and :func:`joint_axes` for the controller loop, from one ``sin`` call.
+    and :func:`joint_axes` for the controller loop, from one :func:`jaxbal._fusion.sincos`.
 
     In x3y3z3 the lower body is ``l = z3`` and the upper body ``u = z6`` (third column of
     (5.9)); ``l x u = (-u_y, u_x, 0)`` has length ``sin psi`` and ``|l - u|^2`` is the swivel

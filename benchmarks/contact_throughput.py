@@ -24,9 +24,12 @@ calls, a single call where one takes longer than 20 s):
 * ``plant``: the hopper's plant alone, zero torque, 50 000 RK4 steps of 1e-4 s from a rocking
   stance, B = 1 and 64 (the numba comparison);
 * ``b3d``: the 3D balancer's 5-s closed loop (Table 5.3 case 1, hand-tuned swivel gains,
-  dt = 1e-3), B = 1 and 1 000 (starts perturbed by up to 0.01 rad); ``b3d_b1000_batch`` is the
-  B = 1 000 batch through ``jaxbal.parallel.sharded`` (split over every local device: one CPU
-  host device per core by default), the vmapped batch in trees without it;
+  dt = 1e-3), B = 1 and 1 000 (starts perturbed by up to 0.01 rad): ``b3d_b1000`` is ``vmap``
+  of the one-trajectory loop, ``b3d_b1000_lanes`` the library's batch
+  (``jaxbal.optimise.gains.simulate_batch``, the runs as one structure-of-arrays state), both
+  on one device, and ``b3d_b1000_batch`` the library's batch through
+  ``jaxbal.parallel.sharded`` (split over every local device: one CPU host device per core by
+  default); in trees without them, the vmapped batch;
 * ``wheel``: the wheel-foot balancer (R = 5 cm) straightening from the crouch, 3 s, dt = 1e-3,
   B = 1 and 1 000;
 * ``b2d``: the 2D balancer's 3-s straightening (p = 7, dt = 1e-3), B = 1 and 1 000: the
@@ -239,7 +242,9 @@ def _plant_workloads(quick):
 def b3d_closed_loop():
     """The 3D workload: ``(one, y1, starts)``, where ``one(y0)`` is the 5-s closed loop of
     Table 5.3 case 1 (hand-tuned gains, 1-ms steps) returning its final state and divergence
-    flag, ``y1`` that case's start and ``starts(B)`` B starts perturbed around it (seed 0)."""
+    flag, ``y1`` that case's start and ``starts(B)`` B starts perturbed around it (seed 0).
+    ``one.batch(y0s)`` is the same for a ``(B, 5)`` batch as the library runs one
+    (``jaxbal.optimise.gains.simulate_batch``; ``vmap`` of ``one`` in a tree without it)."""
     import jax.numpy as jnp
 
     from jaxbal.control import bend_swivel as bs
@@ -254,6 +259,17 @@ def b3d_closed_loop():
         sc = og.Scenario(y0=y0, psi_d=z, theta_d0=z, rate=z, theta_on=z)
         s = og.simulate(p, bs.HAND_TUNED, sc, dt=1e-3, T=5.0, save_every=10)
         return s.y[-1], s.diverged
+
+    if hasattr(og, "simulate_batch"):
+        def batch(y0s):
+            z = jnp.zeros(y0s.shape[:1])
+            sc = og.Scenario(y0=y0s, psi_d=z, theta_d0=z, rate=z, theta_on=z)
+            s = og.simulate_batch(p, bs.HAND_TUNED, sc, dt=1e-3, T=5.0, save_every=10)
+            return s.y[:, -1], s.diverged
+    else:
+        import jax
+        batch = jax.vmap(one)
+    one.batch = batch
 
     def starts(B):
         pert = np.random.default_rng(0).uniform(-0.01, 0.01, (B, 5))
@@ -272,6 +288,8 @@ def _b3d_workloads(quick):
     B = 64 if quick else 1000
     y0s = starts(B)
     yield f"b3d_b{B}", jax.vmap(one), (jnp.asarray(y0s),), B
+    # the library's batch (the runs as one structure-of-arrays state) on one device
+    yield f"b3d_b{B}_lanes", one.batch, (jnp.asarray(y0s),), B
     # the same batch as a user runs it through the library: split over every local device
     # (jaxbal's default: one CPU host device per core); the code as filed had one device and no
     # jaxbal.parallel, so there it is the vmapped batch above
@@ -280,7 +298,7 @@ def _b3d_workloads(quick):
     except ImportError:
         yield f"b3d_b{B}_batch", jax.vmap(one), (jnp.asarray(y0s),), B
         return
-    run = parallel.sharded(jax.jit(jax.vmap(one)), desc="3D batch")
+    run = parallel.sharded(jax.jit(one.batch), desc="3D batch")
     run.host_level = True   # timed by _timed_host: batch_map compiles per device on first call
     yield f"b3d_b{B}_batch", run, (y0s,), B
 

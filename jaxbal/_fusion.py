@@ -46,15 +46,18 @@ __all__ = ["atan2", "keep", "sincos"]
 def _divisor(values, anchor):
     """The stacked values and the runtime 1 that divides them."""
     *vals, anchor = jnp.broadcast_arrays(*values, jnp.asarray(anchor))
-    v = jnp.stack(vals, -1)
+    # packed along a new leading axis: each value is one contiguous row when the values carry
+    # a trailing batch axis (jaxbal.integrate, "lanes"); under vmap the layout is the same as
+    # packing along the last axis
+    v = jnp.stack(vals, 0)
     # an elementwise function of the values themselves: a divisor that is one number
     # broadcast over the buffer is rewritten by XLA as a multiplication by its reciprocal,
     # which is cheap, and the values were recomputed in every consumer again
-    return v, 1.0 + 0.0 * v + 0.0 * anchor[..., None]
+    return v, 1.0 + 0.0 * v + 0.0 * anchor[None]
 
 
 def _split(v):
-    return tuple(v[..., i] for i in range(v.shape[-1]))
+    return tuple(v[i] for i in range(v.shape[0]))
 
 
 @jax.custom_jvp

@@ -73,20 +73,30 @@ class Trajectory(NamedTuple):
         return jax.tree_util.tree_map(lambda a: a[-1], self.ys)
 
 
-def tree_isfinite(tree: PyTree, bound: float = float("inf")) -> jax.Array:
+def tree_isfinite(tree: PyTree, bound: float = float("inf"), lanes: bool = False) -> jax.Array:
     """``True`` if every leaf of ``tree`` is finite and no larger than ``bound`` in magnitude.
 
     One reduction over all leaves (``max |leaf|``, which is NaN if any entry is NaN): this runs
     at every step of every rollout, where a reduction per leaf and per test would cost more
-    than the step's arithmetic on small states.
+    than the step's arithmetic on small states. With ``lanes``, the last axis of every leaf
+    indexes independent states (:func:`rollout`), and the result has one flag per lane.
     """
-    leaves = [jnp.ravel(jnp.asarray(leaf)) for leaf in jax.tree_util.tree_leaves(tree)]
+    leaves = [jnp.asarray(leaf) for leaf in jax.tree_util.tree_leaves(tree)]
+    if lanes:
+        if not leaves or any(leaf.ndim == 0 for leaf in leaves):
+            raise ValueError("lanes: every leaf of the state needs a trailing lane axis")
+        leaves = [leaf.reshape(-1, leaf.shape[-1]) for leaf in leaves]
+    else:
+        leaves = [jnp.ravel(leaf) for leaf in leaves]
     if not leaves:
         return jnp.array(True)
     flat = leaves[0] if len(leaves) == 1 else jnp.concatenate(leaves)
     if not jnp.issubdtype(flat.dtype, jnp.inexact):
         flat = flat.astype(jnp.result_type(float))
-    m = jnp.max(jnp.abs(flat)) if flat.size else jnp.zeros((), flat.dtype)
+    if lanes:
+        m = jnp.max(jnp.abs(flat), axis=0)
+    else:
+        m = jnp.max(jnp.abs(flat)) if flat.size else jnp.zeros((), flat.dtype)
     ok = m < jnp.inf  # False for inf and for NaN
     if bound != float("inf"):
         ok = ok & (m <= bound)
@@ -173,6 +183,7 @@ def rollout(
     save_every: int = 1,
     checkpoint: bool = False,
     bound: float = float("inf"),
+    lanes: bool = False,
 ) -> Trajectory:
     """Integrate ``dy/dt = f(t, y, args)`` from ``y0`` with ``n_steps`` RK4 steps of size ``dt``.
 
@@ -189,6 +200,11 @@ def rollout(
         checkpoint: wrap each saved segment of ``save_every`` steps in ``jax.checkpoint`` so that
             reverse-mode differentiation stores one state per segment and recomputes the rest.
         bound: a state component larger than this in magnitude counts as divergence.
+        lanes: the last axis of every leaf of ``y0`` indexes independent states of one batch
+            (a structure-of-arrays batch: ``f`` must act on each lane alone, elementwise);
+            ``diverged`` and ``t_diverged`` then have one entry per lane. Same results as
+            ``jax.vmap`` over the lanes up to rounding, with each value of the batch stored
+            contiguously, which XLA's CPU code vectorises better (docs/performance.md).
 
     Returns:
         A :class:`Trajectory` (``us`` is ``None``).
@@ -201,7 +217,7 @@ def rollout(
         y, ok, t_bad = carry
         t = t0 + i * dt
         y = rk4_step(f, t, y, dt, args)
-        ok_new = ok & tree_isfinite(y, bound)
+        ok_new = ok & tree_isfinite(y, bound, lanes)
         t_bad = jnp.where(ok & ~ok_new, t + dt, t_bad)
         return (y, ok_new, t_bad), None
 
@@ -213,7 +229,8 @@ def rollout(
     if checkpoint:
         segment = jax.checkpoint(segment)
 
-    carry0 = (y0, tree_isfinite(y0, bound), jnp.where(tree_isfinite(y0, bound), jnp.inf, t0))
+    ok0 = tree_isfinite(y0, bound, lanes)
+    carry0 = (y0, ok0, jnp.where(ok0, jnp.inf, t0))
     carry, ys = lax.scan(segment, carry0, jnp.arange(n_out))
     if rem:  # the steps after the last whole segment, then the final state saved
         carry, _ = lax.scan(step, carry, n_out * save_every + jnp.arange(rem))

@@ -5,6 +5,9 @@
 :func:`simulate_balancer3d` is the one the ch. 5 experiments, the swivel-gain searches and the
 benchmark call. Both are traceable in the initial state, the gains and the model parameters,
 so that they can be ``jit``-ed, ``vmap``-ped over a batch and differentiated.
+:func:`simulate_balancer3d_batch` is :func:`simulate_balancer3d` for a batch of starts, with
+the batch carried as the last axis of every array (:func:`jaxbal.integrate.rollout`'s
+``lanes``) instead of ``vmap``: the same runs to rounding, faster on the CPU.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from jaxbal.robots import balancer2d as b2d
 from jaxbal.robots import balancer3d as b3
 
 __all__ = ["BalancerRun", "simulate_balancer2d", "balanced_state", "Balancer3DRun",
-           "simulate_balancer3d"]
+           "simulate_balancer3d", "simulate_balancer3d_batch"]
 
 
 class BalancerRun(NamedTuple):
@@ -115,3 +118,50 @@ def simulate_balancer3d(p: b3.Params, controller: Callable, command: Callable, y
     theta_d = jax.vmap(command)(tr.ts).theta_d
     return Balancer3DRun(tr.ts, tr.ys.q, tr.ys.dq, tau, pl, theta_d, tr.diverged,
                          tr.t_diverged)
+
+
+def simulate_balancer3d_batch(p: b3.Params, controller: Callable, command: Callable, y0s, *,
+                              dt: float, T: float, save_every: int = 1) -> Balancer3DRun:
+    """:func:`simulate_balancer3d` from each row of ``y0s`` (shape ``(B, 5)``): the
+    :class:`Balancer3DRun` of ``jax.vmap`` over the rows (every field with a leading batch axis),
+    equal to it to rounding.
+
+    The batch is simulated as one structure-of-arrays state: every array has the batch as its
+    last axis (``q`` is ``(5, B)``; :func:`jaxbal.integrate.rollout` with ``lanes``), so each
+    coordinate of the batch is one contiguous row and XLA's CPU kernels run on whole rows; the
+    divergence flag and time are per run. ``controller(t, state, command(t))`` and ``command``
+    must therefore act on each lane alone, elementwise: :func:`jaxbal.robots.balancer3d.dynamics`
+    and the bend–swivel controller (:func:`jaxbal.control.bend_swivel.bend_swivel_controller`)
+    do, and a per-run parameter inside them is an array of shape ``(B,)``.
+
+    Raises:
+        ValueError: ``y0s`` is not a ``(B, 5)`` array with ``B >= 1``.
+    """
+    y0s = jnp.asarray(y0s, dtype=jnp.result_type(float))
+    if y0s.ndim != 2 or y0s.shape[1] != 5 or y0s.shape[0] < 1:
+        raise ValueError(f"y0s must have shape (B, 5) with B >= 1 (one start per row), got "
+                         f"{y0s.shape}")
+    n_runs = y0s.shape[0]
+    f = closed_loop(lambda s, u: b3.dynamics(p, s, u), controller, command)
+    n = horizon_steps(T, dt, t_name="T")
+    yl = y0s.T
+    tr = rollout(f, b3.State(yl, jnp.zeros_like(yl)), dt=dt, n_steps=n, save_every=save_every,
+                 lanes=True)
+    tau = jax.vmap(lambda t, q, dq: controller(t, b3.State(q, dq), command(t)))(tr.ts, tr.ys.q,
+                                                                               tr.ys.dq)
+    pl = jax.vmap(lambda q: b3.plane(p, q))(tr.ys.q)
+    theta_d = jax.vmap(command)(tr.ts).theta_d
+
+    def runs_first(a):
+        # (time, ..., lane) -> (lane, time, ...); a command without per-run parameters gives
+        # one value per time, the same for every run
+        a = jnp.asarray(a)
+        if a.ndim == 1:
+            a = a[:, None]
+        a = jnp.broadcast_to(a, a.shape[:-1] + (n_runs,))
+        return jnp.moveaxis(a, -1, 0)
+
+    ts = jnp.broadcast_to(tr.ts, (n_runs,) + tr.ts.shape)
+    q, dq, tau, theta_d = (runs_first(a) for a in (tr.ys.q, tr.ys.dq, tau, theta_d))
+    return Balancer3DRun(ts, q, dq, tau, jax.tree_util.tree_map(runs_first, pl), theta_d,
+                         tr.diverged, tr.t_diverged)

@@ -229,3 +229,38 @@ def test_scheduled_set_vs_hand_tuned_batch_and_1000_draws():
     assert s["success_rate"] > h["success_rate"] and pr["mcnemar_p"] < 0.01
     assert s["settle_median_s"] < h["settle_median_s"]
     assert pr["settle_diff_median_s"] < 0.0 and pr["settle_diff_mean_s"] < 0.0
+
+
+def test_the_batch_form_is_the_vmapped_simulation_to_rounding():
+    """simulate_batch (the runs as one state with a trailing batch axis) against vmap of
+    simulate over the search batch: Table 5.3, random starts that partly fall, and rotating
+    ramps (per-run bend and plane commands). The same runs fall at the same step, the others
+    agree to rounding, and so does the batch cost (its gradient:
+    test_batch_cost_gradient_matches_finite_differences)."""
+    batch = og.scenario_batch(P)
+    assert 0.0 < float(jnp.mean(batch.theta_on)) < 1.0 and float(jnp.ptp(batch.psi_d)) > 0
+    kw = dict(dt=2e-3, T=0.5, save_every=5)
+    a = jax.jit(lambda b: jax.vmap(lambda sc: og.simulate(P, bs.HAND_TUNED, sc, **kw))(b))(batch)
+    b = jax.jit(lambda b: og.simulate_batch(P, bs.HAND_TUNED, b, **kw))(batch)
+    bad = np.asarray(a.diverged)
+    assert 0 < bad.sum() < bad.size  # both kinds of run are in the comparison
+    np.testing.assert_array_equal(np.asarray(b.diverged), bad)
+    np.testing.assert_array_equal(np.asarray(b.t_diverged), np.asarray(a.t_diverged))
+    assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        x, y = np.asarray(x), np.asarray(y)
+        assert x.shape == y.shape
+        if x.dtype != bool:
+            np.testing.assert_allclose(y[~bad], x[~bad], rtol=1e-8, atol=1e-9)
+    cost = jax.vmap(lambda si, sc: og._default_cost(si, sc, og.CostWeights())[0])
+    np.testing.assert_allclose(np.asarray(cost(b, batch)), np.asarray(cost(a, batch)),
+                               rtol=1e-9)
+
+
+def test_the_batch_form_refuses_a_start_that_is_not_a_batch():
+    from jaxbal.sim import simulate_balancer3d_batch
+
+    ctrl = bs.bend_swivel_controller(P, bs.HAND_TUNED)
+    with pytest.raises(ValueError, match=r"y0s must have shape \(B, 5\).*\(5,\)"):
+        simulate_balancer3d_batch(P, ctrl, bs.constant(0.0, 0.0), og.table53_initial()[0],
+                                  dt=1e-3, T=0.1)

@@ -298,3 +298,28 @@ def test_rollout_steps_is_rollout_on_equal_steps_and_fourth_order_on_a_graded_gr
         errs.append(abs(float(ys[-1, 0]) - np.exp(-1.5)))
     orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     assert np.all(orders > 3.7), orders
+
+
+def test_lanes_flag_each_run_and_match_vmap():
+    """``lanes``: the last axis indexes independent runs. dy/dt = y^2 from y0 blows up at
+    t = 1/y0: over 1.5 s only the run from y0 = 1 does (at 1 s), and the flags, times and
+    states equal those of the vmapped single-run rollouts."""
+    def f(t, y, args):
+        return {"y": y["y"] * y["y"], "z": -y["z"]}
+
+    y0 = jnp.array([0.2, 0.5, 1.0, 1e-3])
+    z0 = jnp.ones((2, 4))  # a leaf with another axis before the lanes
+    kw = dict(dt=1e-3, n_steps=1500, save_every=100)
+    lanes = rollout(f, {"y": y0, "z": z0}, lanes=True, **kw)
+    one = jax.vmap(lambda a, b: rollout(f, {"y": a, "z": b}, **kw), in_axes=(0, 1))(y0, z0)
+    np.testing.assert_array_equal(np.asarray(lanes.diverged), [False, False, True, False])
+    np.testing.assert_array_equal(np.asarray(lanes.diverged), np.asarray(one.diverged))
+    np.testing.assert_array_equal(np.asarray(lanes.t_diverged), np.asarray(one.t_diverged))
+    assert abs(float(lanes.t_diverged[2]) - 1.0) < 0.01  # the blow-up time 1/y0, to RK4's step
+    ok = ~np.asarray(lanes.diverged)
+    np.testing.assert_array_equal(np.asarray(lanes.ys["y"])[:, ok],
+                                  np.asarray(one.ys["y"]).T[:, ok])
+    np.testing.assert_array_equal(np.moveaxis(np.asarray(lanes.ys["z"]), -1, 0),
+                                  np.asarray(one.ys["z"]))
+    with pytest.raises(ValueError, match="trailing lane axis"):
+        rollout(f, {"y": jnp.array(0.2), "z": z0}, lanes=True, **kw)

@@ -207,7 +207,9 @@ def pole_placement(p: b2d.Params, q2d, pole) -> Gains:
     diverged at its first step instead of running an unstable loop.
     """
     if is_concrete(q2d, p, pole):
-        check_request(p, q2d, -float(pole) * np.ones(4))
+        # every set point of an array of them (a batch of runs, jaxbal.sim)
+        for q in np.ravel(np.asarray(q2d, dtype=float)):
+            check_request(p, q, -float(pole) * np.ones(4))
     pole = jnp.asarray(pole, dtype=jnp.result_type(float))
     pole = jnp.where(pole > 0, pole, jnp.nan)
     return _gains_from_coeffs(p, q2d, 4 * pole, 6 * pole**2, 4 * pole**3, pole**4)

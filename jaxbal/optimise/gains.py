@@ -1,7 +1,7 @@
 """Swivel-gain search for the 3D balancer's bend–swivel controller (thesis §5.5, future work).
 
 The thesis tuned the swivel gains k1…k4 of (5.35) by hand. Here they are searched for on a
-batch of scenarios simulated together with ``vmap``:
+batch of scenarios simulated together (:func:`simulate_batch`):
 
 * the three straightening motions of Table 5.3,
 * random tilted, bent, slightly unbalanced stationary starts (straightening),
@@ -43,7 +43,7 @@ import optax
 from jaxbal import logs, parallel, stats
 from jaxbal.control import bend_swivel as bs
 from jaxbal.robots import balancer3d as b3
-from jaxbal.sim import Balancer3DRun, simulate_balancer3d
+from jaxbal.sim import Balancer3DRun, simulate_balancer3d, simulate_balancer3d_batch
 from jaxbal.stats import mcnemar_exact_p  # noqa: F401  (kept as a name of this module)
 
 __all__ = [
@@ -54,6 +54,7 @@ __all__ = [
     "draw_starts",
     "scenario_batch",
     "simulate",
+    "simulate_batch",
     "batch_cost",
     "optimise_swivel",
     "sweep_cost",
@@ -156,6 +157,29 @@ def simulate(p: b3.Params, gains: bs.SwivelGains, sc: Scenario, *, dt: float, T:
     return simulate_balancer3d(p, ctrl, command, sc.y0, dt=dt, T=T, save_every=save_every)
 
 
+def simulate_batch(p: b3.Params, gains: bs.SwivelGains, batch: Scenario, *, dt: float, T: float,
+                   save_every: int = 1, pole: float = 7.0) -> Sim:
+    """:func:`simulate` for every scenario of ``batch`` (each field with a leading batch axis):
+    the :class:`~jaxbal.sim.Balancer3DRun` of ``jax.vmap(simulate)`` over it, to rounding, from
+    :func:`jaxbal.sim.simulate_balancer3d_batch` (the batch as the last axis of one state, which
+    the CPU runs faster than ``vmap``). The searches, costs and the robustness sweep use it."""
+    y0 = jnp.asarray(batch.y0)
+    if y0.ndim != 2:
+        raise ValueError(f"batch.y0 must have shape (B, 5), got {y0.shape}")
+    n = y0.shape[0]
+    par = [jnp.broadcast_to(jnp.asarray(x, dtype=jnp.result_type(float)), (n,))
+           for x in (batch.psi_d, batch.theta_d0, batch.rate, batch.theta_on)]
+    psi_d, theta_d0, rate, theta_on = par
+    gains = bs.without_plane_term(gains, theta_on)
+    ctrl = bs.bend_swivel_controller(p, gains, pole)
+
+    def command(t):
+        z = jnp.zeros_like(t)
+        return bs.Command3D(psi_d + z, z, theta_d0 + rate * t, rate + z)
+
+    return simulate_balancer3d_batch(p, ctrl, command, y0, dt=dt, T=T, save_every=save_every)
+
+
 def _default_cost(s: Sim, sc: Scenario, w: CostWeights):
     """The default cost of rollout ``s`` and the mask of its finite, pre-divergence samples."""
     pl = s.plane
@@ -172,17 +196,15 @@ def _default_cost(s: Sim, sc: Scenario, w: CostWeights):
     return c, ok
 
 
-def _scenario_cost(p, gains, sc, dt, T, save_every, w: CostWeights):
-    s = simulate(p, gains, sc, dt=dt, T=T, save_every=save_every)
+def _run_cost(s: Sim, sc: Scenario, w: CostWeights):
     return _default_cost(s, sc, w)[0], s.diverged
 
 
-def _scenario_lean_cost(p, gains, sc, dt, T, save_every, w: CostWeights):
+def _run_lean_cost(s: Sim, sc: Scenario, w: CostWeights):
     """Robustness-minded cost: the time average of min(lean, cap)^2 / cap^2 with ``lean`` the
     larger angle of either link from the vertical (:func:`upright_error`), plus the wrapped plane
     tracking error on the ramps. A fall saturates at 1 per sample; delaying or preventing it
     lowers the cost, so the gradient of a falling scenario points the right way."""
-    s = simulate(p, gains, sc, dt=dt, T=T, save_every=save_every)
     lean = jax.vmap(upright_error)(s.y)
     cap = w.lean_cap
     ok = jnp.isfinite(lean) & (s.ts < s.t_diverged)
@@ -202,8 +224,8 @@ def batch_cost(p: b3.Params, gains: bs.SwivelGains, batch: Scenario, *, dt: floa
     Returns ``(mean cost, per-scenario costs, per-scenario diverged flags)``.
     """
     weights = CostWeights() if weights is None else weights
-    per, bad = jax.vmap(lambda sc: _scenario_cost(p, gains, sc, dt, T, save_every, weights))(
-        batch)
+    s = simulate_batch(p, gains, batch, dt=dt, T=T, save_every=save_every)
+    per, bad = jax.vmap(lambda si, sc: _run_cost(si, sc, weights))(s, batch)
     return jnp.mean(per), per, bad
 
 
@@ -236,22 +258,21 @@ def optimise_swivel(p: b3.Params, start, batch: Scenario, *, steps: int = 20,
         raise ValueError(f"optimise_swivel: lr must be a positive finite number, got {lr!r}")
     if not (isinstance(steps, int) and steps >= 1):
         raise ValueError(f"optimise_swivel: steps must be a positive integer, got {steps!r}")
-    cost_fn = _scenario_cost if objective == "default" else _scenario_lean_cost
+    cost_fn = _run_cost if objective == "default" else _run_lean_cost
 
-    def one(w, sc):
-        return cost_fn(p, to_gains(w), sc, dt, T, save_every, weights)[0]
-
-    def one_div(w, sc):
-        # the lean objective keeps the gradients of falling scenarios
-        fell = cost_fn(p, to_gains(w), sc, dt, T, save_every, weights)[1]
-        return fell & (objective == "default")
+    def costs(w):
+        # one batched rollout: per-scenario costs, and the fall flags (the lean objective keeps
+        # the gradients of falling scenarios)
+        s = simulate_batch(p, to_gains(w), batch, dt=dt, T=T, save_every=save_every)
+        c, fell = jax.vmap(lambda si, sc: cost_fn(si, sc, weights))(s, batch)
+        return c, (c, fell & (objective == "default"))
 
     def val_grad_fn(w):
-        # per-scenario forward-mode gradients; scenarios that fell are constants here (their
-        # pre-fall cost would reward falling differently, not falling less), as are any whose
-        # tangents blew up (a violent fall can overflow them before the state itself)
-        c, g = jax.vmap(lambda sc: (one(w, sc), jax.jacfwd(one)(w, sc)))(batch)
-        fell = jax.vmap(lambda sc: one_div(w, sc))(batch)
+        # per-scenario forward-mode gradients (the costs are computed in the same pass);
+        # scenarios that fell are constants here (their pre-fall cost would reward falling
+        # differently, not falling less), as are any whose tangents blew up (a violent fall
+        # can overflow them before the state itself)
+        g, (c, fell) = jax.jacfwd(costs, has_aux=True)(w)
         use = jnp.all(jnp.isfinite(g), axis=1) & ~fell
         g = jnp.where(use[:, None], g, 0.0)
         return jnp.mean(c), jnp.mean(g, axis=0), jnp.sum(~use)
@@ -285,11 +306,10 @@ def optimise_swivel(p: b3.Params, start, batch: Scenario, *, steps: int = 20,
     return jax.tree_util.tree_map(jnp.asarray, to_gains(best_w)), history
 
 
-def _scenario_costs(p, gains, sc, dt, T, save_every, w: CostWeights, band):
-    """One rollout, two costs: the default cost of :func:`_scenario_cost` and the fraction of the
+def _run_costs(s: Sim, sc: Scenario, w: CostWeights, band):
+    """One rollout, two costs: the default cost (:func:`batch_cost`) and the fraction of the
     samples at which the upright error (:func:`upright_error`) is outside ``band`` (a sample
     after a divergence counts as outside)."""
-    s = simulate(p, gains, sc, dt=dt, T=T, save_every=save_every)
     c, ok = _default_cost(s, sc, w)
     err = jax.vmap(upright_error)(s.y)
     outside = jnp.mean(~(ok & (err <= band)))
@@ -313,8 +333,8 @@ def sweep_cost(p: b3.Params, gains: bs.SwivelGains, batch: Scenario, *, dt: floa
     """
     weights = CostWeights() if weights is None else weights
     band = jnp.radians(band_deg)
-    c, out, bad = jax.vmap(
-        lambda sc: _scenario_costs(p, gains, sc, dt, T, save_every, weights, band))(batch)
+    s = simulate_batch(p, gains, batch, dt=dt, T=T, save_every=save_every)
+    c, out, bad = jax.vmap(lambda si, sc: _run_costs(si, sc, weights, band))(s, batch)
     straight = 1.0 - batch.theta_on
     settle = jnp.sum(straight * out) / jnp.maximum(jnp.sum(straight), 1.0)
     return jnp.mean(c) + w_settle * settle, jnp.mean(c), settle, bad
@@ -484,12 +504,11 @@ def robustness(p: b3.Params, gain_sets: dict[str, bs.SwivelGains], *, n: int = 1
     y0 = np.asarray(inv(*(jnp.asarray(draws[k]) for k in ("psi", "gamma", "x_err", "theta"))))
     band = np.radians(band_deg)
 
-    def one(gains, y):
-        s = simulate(p, gains, _straighten(y), dt=dt, T=T, save_every=save_every)
-        err = jax.vmap(upright_error)(s.y)
-        return s.ts, err, s.diverged
+    def run(gains, y):
+        s = simulate_batch(p, gains, _straighten(y), dt=dt, T=T, save_every=save_every)
+        return s.ts, jax.vmap(jax.vmap(upright_error))(s.y), s.diverged
 
-    run = jax.jit(jax.vmap(one, in_axes=(None, 0)))
+    run = jax.jit(run)
     out: dict = {"n": n, "seed": seed, "T": T, "dt": dt, "band_deg": band_deg,
                  "draw_ranges": {"psi_deg": [0.0, psi_max_deg],
                                  "gamma_deg": [-gamma_max_deg, gamma_max_deg],

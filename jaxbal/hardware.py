@@ -68,6 +68,7 @@ __all__ = [
     "ControllerState",
     "RunStats",
     "HardwareRun",
+    "HardwareConfig",
     "load_hardware",
     "quantise",
     "measure",
@@ -211,8 +212,17 @@ _SCHEMA = {
 _CHAIN_KEYS = ("model_error", "quantise", "observer", "motor", "bias")
 
 
-def load_hardware(path: str | Path = "hardware") -> tuple[HardwareParams, Chain, int]:
-    """Read ``jaxbal/configs/hardware.toml`` (or ``path``): parameters, switches, plant substeps.
+class HardwareConfig(NamedTuple):
+    """What ``hardware.toml`` holds; unpacks as ``hw, chain, n_substeps = load_hardware()``."""
+
+    params: HardwareParams
+    chain: Chain
+    n_substeps: int  # plant RK4 substeps per controller period
+
+
+def load_hardware(path: str | Path = "hardware") -> HardwareConfig:
+    """Read ``jaxbal/configs/hardware.toml`` (or ``path``): parameters, switches, plant substeps
+    (a :class:`HardwareConfig`, read by field or unpacked as a triple).
 
     Raises:
         ConfigError: naming the file, table, field and value of any bad entry.
@@ -250,7 +260,7 @@ def load_hardware(path: str | Path = "hardware") -> tuple[HardwareParams, Chain,
         kp=f(v["servo"]["kp"]), ki=f(v["servo"]["ki"]),
         bias1=f(math.radians(v["bias"]["passive_joint_deg"])),
     )
-    return hw, chain, int(n_sub)
+    return HardwareConfig(hw, chain, int(n_sub))
 
 
 # --------------------------------------------------------------------------- sensing

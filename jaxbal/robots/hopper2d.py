@@ -27,7 +27,7 @@ from jaxbal.contact import ContactParams, ground_contact_planar
 from jaxbal.robots import balancer2d as b2d
 
 __all__ = [
-    "HopperParams", "HopperState", "load_params", "simulation_settings", "mass_matrix",
+    "HopperParams", "HopperState", "Params", "State", "load_params", "simulation_settings", "mass_matrix",
     "bias_forces", "contact_forces", "dynamics", "dynamics_matrix_form", "com", "com_velocity", "com_offset",
     "com_offset_rate", "Kinematics", "kinematics", "momentum_about_foot", "momentum_about_com",
     "energy", "stance_state", "sincos2",
@@ -49,6 +49,10 @@ class HopperState(NamedTuple):
     dq: jnp.ndarray
     u: jnp.ndarray
 
+
+#: The uniform robot face (``Params``, ``State``) of every module in :mod:`jaxbal.robots`.
+Params = HopperParams
+State = HopperState
 
 _BODY = {
     "m1": Field("positive", "lower-leg mass, kg"), "l1": Field("positive", "lower-leg length, m"),

@@ -402,11 +402,7 @@ def sphere_analysis(p, tr):
     vp = np.asarray(sp.contact_point_velocity(p, ys))
     cx = np.asarray(ys.c[:, 0])
     # stick: the friction force is the stick force (inside the cone) while in contact
-    z = -h
-    sz = np.sqrt(np.clip(z, 0, None))
-    c = p.contact
-    fstick = -sz[:, None] * (c.kt * np.asarray(ys.u) + c.dt * vp[:, :2])
-    stick = (fn > 0) & (np.linalg.norm(fstick, axis=1) <= c.mu * fn)
+    stick = np.asarray(sp.sticking(p, ys))
     contact = fn > 0
     ivs = _intervals(contact, ts)
     last_end = ts[-1]

@@ -72,6 +72,7 @@ __all__ = [
     "ContactParams",
     "contact_params",
     "friction_2d",
+    "sticking",
     "friction_1d",
     "ground_contact_3d",
     "ground_contact_planar",
@@ -254,11 +255,27 @@ def onset_weight(z, onset):
     return jnp.where(on, r * r * (3.0 - 2.0 * r), 1.0)
 
 
-def _friction(z, v, u, f_n, kt, dt, mu, vector: bool, onset=0.0, root_eps=0.0):
+def _stick_force(z, v, u, kt, dt, vector: bool, root_eps=0.0):
+    """The stick force (2.26) ``-sqrt(z) (K_t u + D_t V)`` and its magnitude."""
     sz = soft_root(z, root_eps)
     ex = (lambda a: jnp.asarray(a)[..., None]) if vector else (lambda a: a)
-    f_stick = -ex(sz) * (ex(kt) * u + ex(dt) * v)  # (2.26)
-    mag = safe_norm(f_stick) if vector else jnp.abs(f_stick)
+    f_stick = -ex(sz) * (ex(kt) * u + ex(dt) * v)
+    return f_stick, (safe_norm(f_stick) if vector else jnp.abs(f_stick))
+
+
+def sticking(z, v_t, u, f_n, kt, dt, mu, root_eps=0.0):
+    """Where a 3D contact sticks: in contact (``f_n > 0``) with the stick force (2.26) inside
+    the friction cone, ``|f_stick| <= mu f_n``, so that (2.30) gives ``F_f = f_stick``.
+
+    Arguments as for :func:`friction_2d` (tangent 2-vectors ``v_t``, ``u`` on the last axis).
+    """
+    _, mag = _stick_force(z, jnp.asarray(v_t), jnp.asarray(u), kt, dt, True, root_eps)
+    return (f_n > 0) & (mag <= mu * f_n)
+
+
+def _friction(z, v, u, f_n, kt, dt, mu, vector: bool, onset=0.0, root_eps=0.0):
+    ex = (lambda a: jnp.asarray(a)[..., None]) if vector else (lambda a: a)
+    f_stick, mag = _stick_force(z, v, u, kt, dt, vector, root_eps)  # (2.26)
     limit = mu * f_n
     in_contact = f_n > 0
     slipping = mag > limit  # only evaluated as a ratio when this holds: no division by zero

@@ -85,6 +85,22 @@ def test_first_bounce_slips_then_sticks_briefly(run):
     assert 0 < dur < 1e-3  # "sticks on the ground for less than 1 ms"
 
 
+def test_sticking_is_the_stick_force_inside_the_cone(run):
+    p, tr, fn, ft = run
+    stick = np.asarray(sp.sticking(p, tr.ys))
+    z = -np.asarray(sp.lowest_point_height(p, tr.ys))
+    vp = np.asarray(sp.contact_point_velocity(p, tr.ys))[:, :2]
+    c = p.contact
+    fstick = -np.sqrt(np.clip(z, 0, None))[:, None] * (c.kt * np.asarray(tr.ys.u) + c.dt * vp)
+    np.testing.assert_array_equal(stick, (fn > 0) & (np.linalg.norm(fstick, axis=1)
+                                                     <= c.mu * fn))
+    assert 0 < stick.sum() < (fn > 0).sum()  # both regimes occur
+    # (2.30): the friction is the stick force while sticking, on the cone while slipping
+    np.testing.assert_allclose(ft[stick], fstick[stick], rtol=1e-12, atol=1e-12)
+    slip = (fn > 0) & ~stick
+    np.testing.assert_allclose(np.linalg.norm(ft[slip], axis=1), c.mu * fn[slip], rtol=1e-12)
+
+
 def test_quaternion_stays_unit(run):
     _, tr, _, _ = run
     q = np.asarray(tr.ys.q)

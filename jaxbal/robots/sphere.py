@@ -21,6 +21,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from jaxbal.contact import ContactParams, ground_contact_3d
+from jaxbal.contact import sticking as sticking_law
 
 __all__ = [
     "Params",
@@ -30,6 +31,7 @@ __all__ = [
     "contact_point_velocity",
     "lowest_point_height",
     "contact_forces",
+    "sticking",
     "dynamics",
     "energy",
     "quat_mul",
@@ -101,6 +103,16 @@ def contact_forces(p: Params, s: State):
     zdot = -s.v[..., 2]
     vp = contact_point_velocity(p, s)
     return ground_contact_3d(p.contact, z, zdot, vp[..., :2], s.u)
+
+
+def sticking(p: Params, s: State):
+    """Where the contact sticks (:func:`jaxbal.contact.sticking`): in contact, with the stick
+    force (2.26) inside the friction cone."""
+    z = -lowest_point_height(p, s)
+    f_n, _, _ = contact_forces(p, s)
+    c = p.contact
+    return sticking_law(z, contact_point_velocity(p, s)[..., :2], s.u, f_n, c.kt, c.dt, c.mu,
+                        c.root_eps)
 
 
 def dynamics(p: Params, s: State, u=None) -> State:

@@ -19,13 +19,13 @@ into place together (an interrupted run leaves the previous outputs or none). A 
 than :data:`MAX_GRID_POINTS`, or a chunk whose trajectories would need more than
 :data:`MAX_CHUNK_BYTES`, is refused before anything is allocated.
 
-Example (``configs/sweep_roa.toml``)::
+Example (``configs/sweep_roa.toml``; a test checks that the two agree)::
 
     [sweep]
     kind = "grid"
     params = "balancer2d"   # a shipped parameter set (jaxbal/configs/) or a path
     model = "simulator"
-    t_final = 4.0
+    t_final = 5.0
     dt = 1e-3
     tolerance = 0.01
     chunk = 1024
@@ -33,8 +33,8 @@ Example (``configs/sweep_roa.toml``)::
     # controller = "bias_robust"   # optional: "momentum" (default) or "bias_robust"
 
     [grid]
-    q1_0 = {start = 0.9, stop = 2.3, num = 41}
-    q2_0 = {start = -2.4, stop = 2.4, num = 41}
+    q1_0 = {start = 0.2, stop = 2.95, num = 48}
+    q2_0 = {start = -3.1, stop = 3.1, num = 48}
     pole = 7.0
     q2d = 0.0
 """

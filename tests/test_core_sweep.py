@@ -61,3 +61,17 @@ def test_bad_sweep_options_are_named(tmp_path):
     cfg = {"sweep": {"kind": "grid", "stepsize": 1.0}, "grid": {"pole": 7.0}}
     with pytest.raises(ConfigError, match="unknown field 'stepsize'"):
         run_grid(cfg, "s.toml", out=tmp_path, progress=False)
+
+
+def test_module_example_is_the_shipped_roa_config():
+    import tomllib
+    from pathlib import Path
+
+    import jaxbal.sweep as sw
+
+    doc = sw.__doc__
+    block = doc[doc.index("Example (``configs/sweep_roa.toml``"):].split("::", 1)[1]
+    example = tomllib.loads("\n".join(line[4:] for line in block.splitlines()))
+    root = Path(__file__).resolve().parents[1]
+    shipped = tomllib.loads((root / "configs" / "sweep_roa.toml").read_text())
+    assert example == shipped

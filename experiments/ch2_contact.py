@@ -29,6 +29,9 @@ import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxbal  # noqa: E402,F401
+
+if not __package__:  # run by path (python experiments/X.py): the repository root on the path
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from jaxbal import restitution as cor  # noqa: E402
 from jaxbal.integrate import rollout  # noqa: E402
 from jaxbal.io import write_result  # noqa: E402
@@ -559,6 +562,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    if not __package__:  # run by path (python experiments/X.py): the repository root on the path
-        sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     sys.exit(main())

@@ -27,6 +27,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxbal  # noqa: E402,F401  (float64)
+
+if not __package__:  # run by path (python experiments/X.py): the repository root on the path
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from jaxbal import commands  # noqa: E402
 from jaxbal import hardware as hwm  # noqa: E402
 from jaxbal.commands import Command  # noqa: E402
@@ -595,6 +598,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    if not __package__:  # run by path (python experiments/X.py): the repository root on the path
-        sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     sys.exit(main())

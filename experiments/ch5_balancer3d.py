@@ -32,6 +32,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxbal  # noqa: E402,F401  (float64)
+
+if not __package__:  # run by path (python experiments/X.py): the repository root on the path
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from jaxbal.config import ConfigError  # noqa: E402
 from jaxbal.control import bend_swivel as bs  # noqa: E402
 from jaxbal.io import write_result  # noqa: E402
@@ -573,6 +576,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    if not __package__:  # run by path (python experiments/X.py): the repository root on the path
-        sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     sys.exit(main())

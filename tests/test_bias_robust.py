@@ -151,6 +151,19 @@ def test_unstable_gains_refused_with_the_offending_pole():
         hwm.controller_init(HW, CHAIN, x0, br.bias_robust_controller(P))
 
 
+def test_a_traced_pole_that_is_not_positive_gives_nan_gains():
+    """Under jit the pole check cannot raise: a pole (or integral pole) that is not positive
+    gives NaN gains; positive ones give the eager gains (to rounding)."""
+    gains = jax.jit(lambda p, r: br.pole_placement(P, 0.0, p, r))
+    for p, r in ((-3.0, 7.0), (7.0, 0.0), (0.0, 0.0)):
+        assert all(np.isnan(float(v)) for v in gains(p, r)[2:]), (p, r)
+    np.testing.assert_allclose(np.asarray(gains(7.0, 3.0)),
+                               np.asarray(br.pole_placement(P, 0.0, 7.0, 3.0)), rtol=1e-12)
+    # the placed poles of the traced gains: (s + 7)^4 (s + 3)
+    roots = np.sort_complex(np.roots(np.asarray(br.charpoly(P, 0.0, gains(7.0, 3.0)))))
+    np.testing.assert_allclose(roots.real, [-7.0] * 4 + [-3.0], atol=2e-3)
+
+
 def test_grid_sweep_runs_the_bias_robust_controller(tmp_path):
     from jaxbal.config import ConfigError
     from jaxbal.sweep import run_grid

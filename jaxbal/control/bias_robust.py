@@ -242,13 +242,19 @@ def place_poles(p: b2d.Params, q2d, poles: Sequence, zero=None) -> Gains:
 def pole_placement(p: b2d.Params, q2d, pole=7.0, integral_pole=None) -> Gains:
     """Four poles at ``-pole`` (the momentum controller's) and the fifth at ``-integral_pole``.
 
-    ``integral_pole`` defaults to ``pole``: ``(s + p)^5``. Traceable in every argument.
+    ``integral_pole`` defaults to ``pole``: ``(s + p)^5``. Traceable in every argument. Poles
+    that are not positive raise ``ValueError`` for concrete inputs; traced (under ``jit`` or
+    ``vmap``), they give NaN gains, so that a rollout using them is flagged as diverged at its
+    first step instead of running an unstable loop (as :func:`jaxbal.control.momentum.
+    pole_placement`).
     """
     ip = pole if integral_pole is None else integral_pole
     if is_concrete(q2d, p, pole, ip):
         check_request(p, q2d, np.r_[-float(pole) * np.ones(4), -float(ip)])
     pl = jnp.asarray(pole, dtype=jnp.result_type(float))
     ip = jnp.asarray(ip, dtype=pl.dtype)
+    ok = (pl > 0) & (ip > 0)
+    pl, ip = jnp.where(ok, pl, jnp.nan), jnp.where(ok, ip, jnp.nan)
     # (s + p)^4 (s + r)
     e = (1.0, 4 * pl, 6 * pl**2, 4 * pl**3, pl**4)
     s4 = e[1] + ip

@@ -16,10 +16,12 @@ experiment reports the drift.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from jaxbal.config import ConfigError, Field, read_gravity_and_table, read_toml, validate_table
 from jaxbal.contact import ContactParams, ground_contact_3d
 from jaxbal.contact import sticking as sticking_law
 
@@ -27,6 +29,7 @@ __all__ = [
     "Params",
     "State",
     "thesis_params",
+    "load_params",
     "initial_state",
     "contact_point_velocity",
     "lowest_point_height",
@@ -62,6 +65,36 @@ def thesis_params(mu: float = 0.2) -> Params:
     m, R = 0.154, 0.0165
     return Params(m=m, R=R, I=0.4 * m * R**2, g=9.81,
                   contact=ContactParams(kn=8.5e6, dn=3.1e3, kt=12.75e6, dt=3.1e3, mu=mu))
+
+
+_SPHERE = {"m": Field("positive", "mass, kg"), "R": Field("positive", "radius, m")}
+_CONTACT = {"kn": Field("positive", "normal stiffness K_n, N/m^1.5"),
+            "kt": Field("positive", "tangential stiffness K_t, N/m^1.5"),
+            "dn": Field("positive", "normal damping D_n, N s/m^1.5"),
+            "dt": Field("positive", "tangential damping D_t, N s/m^1.5"),
+            "mu": Field("positive", "coefficient of friction")}
+
+
+def load_params(path: str | Path = "sphere") -> Params:
+    """The sphere's parameters from ``jaxbal/configs/sphere.toml`` (or ``path``): tables
+    ``[sphere]`` (m, R; the inertia is a solid sphere's 2/5 m R^2) and ``[contact]``, top-level
+    ``g``. The shipped file holds the values of §2.3 (:func:`thesis_params`).
+
+    Raises:
+        ConfigError: naming the file, table, field and value of any missing, unknown,
+            non-numeric or out-of-range entry.
+    """
+    data = read_toml(path)
+    where = str(path)
+    g, body = read_gravity_and_table(data, where, "sphere")
+    _, con = read_gravity_and_table(data, where, "contact")
+    unknown = sorted(set(data) - {"g", "sphere", "contact"})
+    if unknown:
+        raise ConfigError(f"{where}: unknown table [{unknown[0]}]")
+    b = validate_table(body, _SPHERE, f"{where} [sphere]")
+    c = validate_table(con, _CONTACT, f"{where} [contact]")
+    m, R = b["m"], b["R"]
+    return Params(m=m, R=R, I=0.4 * m * R**2, g=g, contact=ContactParams(**c))
 
 
 def initial_state(height: float = 0.10, vx: float = 0.5, vy: float = 0.5) -> State:

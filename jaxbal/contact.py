@@ -439,6 +439,21 @@ class Material(NamedTuple):
     source: str
 
 
+#: Fields of a ``[contact]`` table of a robot's parameter file (:class:`ContactParams`);
+#: ``onset`` and ``root_eps`` are optional (default 0).
+CONTACT_SCHEMA = {
+    "kn": Field("positive", "normal stiffness K_n, N/m^1.5"),
+    "kt": Field("positive", "tangential stiffness K_t, N/m^1.5"),
+    "dn": Field("positive", "normal damping D_n, N s/m^1.5"),
+    "dt": Field("positive", "tangential damping D_t, N s/m^1.5"),
+    "mu": Field("positive", "coefficient of friction"),
+    "onset": Field("nonnegative", "penetration over which the ground deformation rate blends "
+                   "in at touch-down, m (0: the switch of (2.30))"),
+    "root_eps": Field("nonnegative", "regularisation of the sqrt(z) of (2.16) and (2.26), "
+                      "(4.7)-(4.8) in the plane, m (0: exact)"),
+}
+CONTACT_OPTIONAL = {"onset": 0.0, "root_eps": 0.0}
+
 MATERIAL_SCHEMA = {
     "E": Field("positive", "Young's modulus, Pa"),
     "nu": Field("nonnegative", "Poisson's ratio"),

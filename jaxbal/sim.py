@@ -109,9 +109,16 @@ def simulate_balancer3d(p: b3.Params, controller: Callable, command: Callable, y
     """The 3D balancer (5.24) from rest at ``y0`` under ``controller(t, state, command(t))``
     (e.g. :func:`jaxbal.control.bend_swivel.bend_swivel_controller`), for ``T`` s in RK4 steps of
     ``dt`` (the controller evaluated at every stage), every ``save_every``-th step saved."""
+    return _run3d(p, controller, command, y0, dt=dt, T=T, save_every=save_every, lanes=False)
+
+
+def _run3d(p, controller, command, y0, *, dt, T, save_every, lanes) -> Balancer3DRun:
+    """The closed-loop rollout from rest at ``y0`` and the recorded torques, robot plane and
+    plane command; with ``lanes`` every array keeps the batch as its last axis."""
     f = closed_loop(lambda s, u: b3.dynamics(p, s, u), controller, command)
     n = horizon_steps(T, dt, t_name="T")
-    tr = rollout(f, b3.State(y0, jnp.zeros_like(y0)), dt=dt, n_steps=n, save_every=save_every)
+    tr = rollout(f, b3.State(y0, jnp.zeros_like(y0)), dt=dt, n_steps=n, save_every=save_every,
+                 lanes=lanes)
     tau = jax.vmap(lambda t, q, dq: controller(t, b3.State(q, dq), command(t)))(tr.ts, tr.ys.q,
                                                                                tr.ys.dq)
     pl = jax.vmap(lambda q: b3.plane(p, q))(tr.ys.q)
@@ -142,15 +149,7 @@ def simulate_balancer3d_batch(p: b3.Params, controller: Callable, command: Calla
         raise ValueError(f"y0s must have shape (B, 5) with B >= 1 (one start per row), got "
                          f"{y0s.shape}")
     n_runs = y0s.shape[0]
-    f = closed_loop(lambda s, u: b3.dynamics(p, s, u), controller, command)
-    n = horizon_steps(T, dt, t_name="T")
-    yl = y0s.T
-    tr = rollout(f, b3.State(yl, jnp.zeros_like(yl)), dt=dt, n_steps=n, save_every=save_every,
-                 lanes=True)
-    tau = jax.vmap(lambda t, q, dq: controller(t, b3.State(q, dq), command(t)))(tr.ts, tr.ys.q,
-                                                                               tr.ys.dq)
-    pl = jax.vmap(lambda q: b3.plane(p, q))(tr.ys.q)
-    theta_d = jax.vmap(command)(tr.ts).theta_d
+    r = _run3d(p, controller, command, y0s.T, dt=dt, T=T, save_every=save_every, lanes=True)
 
     def runs_first(a):
         # (time, ..., lane) -> (lane, time, ...); a command without per-run parameters gives
@@ -161,7 +160,7 @@ def simulate_balancer3d_batch(p: b3.Params, controller: Callable, command: Calla
         a = jnp.broadcast_to(a, a.shape[:-1] + (n_runs,))
         return jnp.moveaxis(a, -1, 0)
 
-    ts = jnp.broadcast_to(tr.ts, (n_runs,) + tr.ts.shape)
-    q, dq, tau, theta_d = (runs_first(a) for a in (tr.ys.q, tr.ys.dq, tau, theta_d))
-    return Balancer3DRun(ts, q, dq, tau, jax.tree_util.tree_map(runs_first, pl), theta_d,
-                         tr.diverged, tr.t_diverged)
+    ts = jnp.broadcast_to(r.ts, (n_runs,) + r.ts.shape)
+    q, dq, tau, theta_d = (runs_first(a) for a in (r.y, r.dy, r.tau, r.theta_d))
+    return Balancer3DRun(ts, q, dq, tau, jax.tree_util.tree_map(runs_first, r.plane), theta_d,
+                         r.diverged, r.t_diverged)

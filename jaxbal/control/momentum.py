@@ -207,8 +207,8 @@ def pole_placement(p: b2d.Params, q2d, pole) -> Gains:
     diverged at its first step instead of running an unstable loop.
     """
     if is_concrete(q2d, p, pole):
-        # every set point of an array of them (a batch of runs, jaxbal.sim)
-        for q in np.ravel(np.asarray(q2d, dtype=float)):
+        # every distinct set point of an array of them (a batch of runs, jaxbal.sim)
+        for q in np.unique(np.asarray(q2d, dtype=float)):
             check_request(p, q, -float(pole) * np.ones(4))
     pole = jnp.asarray(pole, dtype=jnp.result_type(float))
     pole = jnp.where(pole > 0, pole, jnp.nan)

@@ -147,14 +147,20 @@ def simulate(p: b3.Params, gains: bs.SwivelGains, sc: Scenario, *, dt: float, T:
     Straightening scenarios (``theta_on = 0``) use (5.34), i.e. ``k4 = 0``: the robot plane is
     undefined at the upright target, so a plane command there makes no sense.
     """
-    gains = bs.without_plane_term(gains, sc.theta_on)
-    ctrl = bs.bend_swivel_controller(p, gains, pole)
+    ctrl, command = _closed_loop(p, gains, sc.psi_d, sc.theta_d0, sc.rate, sc.theta_on, pole)
+    return simulate_balancer3d(p, ctrl, command, sc.y0, dt=dt, T=T, save_every=save_every)
+
+
+def _closed_loop(p, gains, psi_d, theta_d0, rate, theta_on, pole):
+    """The bend–swivel controller of a scenario (or of a batch of them, per-run arrays) and its
+    command: constant bend, plane angle ``theta_d0 + rate t``, ``k4 = 0`` unless ``theta_on``."""
+    ctrl = bs.bend_swivel_controller(p, bs.without_plane_term(gains, theta_on), pole)
 
     def command(t):
         z = jnp.zeros_like(t)
-        return bs.Command3D(sc.psi_d + z, z, sc.theta_d0 + sc.rate * t, sc.rate + z)
+        return bs.Command3D(psi_d + z, z, theta_d0 + rate * t, rate + z)
 
-    return simulate_balancer3d(p, ctrl, command, sc.y0, dt=dt, T=T, save_every=save_every)
+    return ctrl, command
 
 
 def simulate_batch(p: b3.Params, gains: bs.SwivelGains, batch: Scenario, *, dt: float, T: float,
@@ -169,14 +175,7 @@ def simulate_batch(p: b3.Params, gains: bs.SwivelGains, batch: Scenario, *, dt: 
     n = y0.shape[0]
     par = [jnp.broadcast_to(jnp.asarray(x, dtype=jnp.result_type(float)), (n,))
            for x in (batch.psi_d, batch.theta_d0, batch.rate, batch.theta_on)]
-    psi_d, theta_d0, rate, theta_on = par
-    gains = bs.without_plane_term(gains, theta_on)
-    ctrl = bs.bend_swivel_controller(p, gains, pole)
-
-    def command(t):
-        z = jnp.zeros_like(t)
-        return bs.Command3D(psi_d + z, z, theta_d0 + rate * t, rate + z)
-
+    ctrl, command = _closed_loop(p, gains, *par, pole)
     return simulate_balancer3d_batch(p, ctrl, command, y0, dt=dt, T=T, save_every=save_every)
 
 

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 from jaxbal._fusion import keep
 from jaxbal.config import ConfigError, Field, read_toml, validate_table
-from jaxbal.contact import ContactParams, ground_contact_planar
+from jaxbal.contact import CONTACT_OPTIONAL, CONTACT_SCHEMA, ContactParams, ground_contact_planar
 from jaxbal.robots import balancer2d as b2d
 
 __all__ = [
@@ -62,16 +62,6 @@ _BODY = {
     "lc2": Field("positive", "knee to upper-body CoM, m"),
     "I2": Field("nonnegative", "upper-body inertia about its CoM, kg m^2"),
 }
-_CONTACT = {
-    "kn": Field("positive", "normal stiffness K_n, N/m^1.5"),
-    "kt": Field("positive", "tangential stiffness K_t, N/m^1.5"),
-    "dn": Field("positive", "normal damping D_n, N s/m^1.5"),
-    "dt": Field("positive", "tangential damping D_t, N s/m^1.5"),
-    "mu": Field("positive", "coefficient of friction"),
-    "onset": Field("nonnegative", "penetration over which the ground deformation rate blends "
-                   "in at touch-down, m (0: the switch of (2.30))"),
-    "root_eps": Field("nonnegative", "regularisation of the sqrt(z) of (4.7)-(4.8), m (0: exact)"),
-}
 _ACT = {"tau_max": Field("positive", "knee torque limit, N m")}
 _SIM = {"h": Field("positive", "plant RK4 substep, s"),
         "period": Field("positive", "controller period, s"),
@@ -94,8 +84,8 @@ def _read(path: str | Path = "hopper2d") -> tuple[HopperParams, dict]:
         raise ConfigError(f"{where}: unknown entry '{unknown[0]}' (known: {', '.join(sorted(known))})")
     g = validate_table({"g": data.get("g", 9.81)}, {"g": Field("positive", "gravity")}, where)["g"]
     body = validate_table(data.get("body"), _BODY, f"{where} [body]")
-    contact = validate_table(data.get("contact"), _CONTACT, f"{where} [contact]",
-                             optional={"onset": 0.0, "root_eps": 0.0})
+    contact = validate_table(data.get("contact"), CONTACT_SCHEMA, f"{where} [contact]",
+                             optional=CONTACT_OPTIONAL)
     act = validate_table(data.get("actuator"), _ACT, f"{where} [actuator]")
     sim = validate_table(data.get("simulation"), _SIM, f"{where} [simulation]",
                          optional={"launch_duration": 1.6})

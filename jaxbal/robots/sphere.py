@@ -22,7 +22,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from jaxbal.config import ConfigError, Field, read_gravity_and_table, read_toml, validate_table
-from jaxbal.contact import ContactParams, ground_contact_3d
+from jaxbal.contact import CONTACT_OPTIONAL, CONTACT_SCHEMA, ContactParams, ground_contact_3d
 from jaxbal.contact import sticking as sticking_law
 
 __all__ = [
@@ -68,17 +68,12 @@ def thesis_params(mu: float = 0.2) -> Params:
 
 
 _SPHERE = {"m": Field("positive", "mass, kg"), "R": Field("positive", "radius, m")}
-_CONTACT = {"kn": Field("positive", "normal stiffness K_n, N/m^1.5"),
-            "kt": Field("positive", "tangential stiffness K_t, N/m^1.5"),
-            "dn": Field("positive", "normal damping D_n, N s/m^1.5"),
-            "dt": Field("positive", "tangential damping D_t, N s/m^1.5"),
-            "mu": Field("positive", "coefficient of friction")}
 
 
 def load_params(path: str | Path = "sphere") -> Params:
     """The sphere's parameters from ``jaxbal/configs/sphere.toml`` (or ``path``): tables
-    ``[sphere]`` (m, R; the inertia is a solid sphere's 2/5 m R^2) and ``[contact]``, top-level
-    ``g``. The shipped file holds the values of §2.3 (:func:`thesis_params`).
+    ``[sphere]`` (m, R; the inertia is a solid sphere's 2/5 m R^2) and ``[contact]``
+    (:data:`jaxbal.contact.CONTACT_SCHEMA`), top-level ``g``. The shipped file holds the values of §2.3 (:func:`thesis_params`).
 
     Raises:
         ConfigError: naming the file, table, field and value of any missing, unknown,
@@ -92,7 +87,7 @@ def load_params(path: str | Path = "sphere") -> Params:
     if unknown:
         raise ConfigError(f"{where}: unknown table [{unknown[0]}]")
     b = validate_table(body, _SPHERE, f"{where} [sphere]")
-    c = validate_table(con, _CONTACT, f"{where} [contact]")
+    c = validate_table(con, CONTACT_SCHEMA, f"{where} [contact]", optional=CONTACT_OPTIONAL)
     m, R = b["m"], b["R"]
     return Params(m=m, R=R, I=0.4 * m * R**2, g=g, contact=ContactParams(**c))
 

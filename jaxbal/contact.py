@@ -55,6 +55,7 @@ import jax
 import jax.numpy as jnp
 from jax.custom_derivatives import SymbolicZero
 
+from jaxbal._fusion import keep
 from jaxbal.config import ConfigError, Field, read_toml, validate_table
 
 __all__ = [
@@ -361,12 +362,41 @@ def ground_contact_planar(p: ContactParams, z, zdot, v_t, u):
     return _planar_contact(p, z, zdot, v_t, u)
 
 
-def _ground_contact_planar_jvp(primals, tangents):
-    p, z, zd, v, u = primals
-    tp, tz, tzd, tv, tu = tangents
+class PlanarPartials(NamedTuple):
+    """Partial derivatives of the planar contact law (4.7)-(4.8) with respect to the state
+    ``(z, zdot, v_t, u)`` at one point, named ``<output>_<input>``: the normal force
+    ``fn_z``, ``fn_zd`` (it depends on neither ``v_t`` nor ``u``), the friction force ``ft_*``
+    and the deformation rate ``du_*``."""
+
+    fn_z: jax.Array
+    fn_zd: jax.Array
+    ft_z: jax.Array
+    ft_zd: jax.Array
+    ft_v: jax.Array
+    ft_u: jax.Array
+    du_z: jax.Array
+    du_zd: jax.Array
+    du_v: jax.Array
+    du_u: jax.Array
+
+
+def planar_partials(p: ContactParams, z, zd, v, u, anchor=None):
+    """``(f_n, f_t, du_dt)`` of :func:`ground_contact_planar` and their partial derivatives
+    (:class:`PlanarPartials`) with respect to ``(z, zdot, v_t, u)``.
+
+    The derivatives are those of the laws as implemented, guards included: (2.16)'s soft root
+    ``s(z) = z / sqrt(z + eps)`` and its derivative ``(z + 2 eps) / (2 (z + eps)^(3/2))``,
+    the clamp (2.22) (no force, no derivative, while the law pulls), the slip ratio (2.29)
+    ``s = mu f_n / |f_stick|`` on the cone (``s = 1`` in stick, 0 out of contact) and the
+    onset blend ``w(z)`` of the deformation rate.
+
+    With an ``anchor`` (:func:`jaxbal._fusion.keep`) the law's shared terms (the normal force,
+    the soft root and its derivative, the slip ratio, its ``1 / |f_stick|`` and the onset
+    weight) are kept in one buffer, from which every output is a few products: XLA's CPU code
+    otherwise evaluates the law again for every kernel that reads one of the outputs.
+    """
     z, zd, v, u = (jnp.asarray(a) for a in (z, zd, v, u))
     kn, dn, kt, dt, mu, eps = p.kn, p.dn, p.kt, p.dt, p.mu, p.root_eps
-    # --- primal terms, shared by the value and the tangent
     pos = z > 0
     zs = jnp.where(pos, z, jnp.ones_like(z))
     den = zs + eps
@@ -386,39 +416,77 @@ def _ground_contact_planar_jvp(primals, tangents):
     slipping = in_contact & (mag > limit)
     mag_s = jnp.where(slipping, mag, 1.0)
     s = jnp.where(slipping, limit / mag_s, jnp.where(in_contact, 1.0, 0.0))  # (2.29)-(2.30)
-    f_t = s * f_stick
     on = jnp.asarray(p.onset) > 0
     onset_s = jnp.where(on, p.onset, 1.0)
     r_raw = z / onset_s
     r = jnp.clip(r_raw, 0.0, 1.0)
     w = jnp.where(on, r * r * (3.0 - 2.0 * r), 1.0)
     dw = jnp.where(on & (r_raw > 0) & (r_raw < 1), 6.0 * r * (1.0 - r) / onset_s, 0.0)
+    sig = jnp.where(slipping, 1.0 / mag_s, 0.0)
+    if anchor is not None:
+        f_n, sz, dsz, s, sig, w, dw = keep((f_n, sz, dsz, s, sig, w, dw), anchor)
+        pressing = f_n > 0
+        f_stick = -sz * spring
     sw = s * w
     ratio_kd = kt / dt
+    f_t = s * f_stick
     du = sw * v - (1.0 - sw) * ratio_kd * u
+    # partials: f_n; the stick force f_s = -s(z) (K_t u + D_t v); the slip ratio s (on the
+    # cone s = mu f_n / |f_s|, ds = (mu df_n - s sign(f_s) df_s) / |f_s|); f_t = s f_s;
+    # du = s w v - (1 - s w) (K_t / D_t) u
+    fn_z = jnp.where(pressing, dsz * stiff + sz * kn * pos, 0.0)
+    fn_zd = jnp.where(pressing, sz * dn, 0.0)
+    fs_z, fs_v, fs_u = -dsz * spring, -sz * dt, -sz * kt
+    ss = s * jnp.sign(f_stick)
+    s_z = sig * (mu * fn_z - ss * fs_z)
+    s_zd = sig * (mu * fn_zd)
+    s_v = -sig * ss * fs_v
+    s_u = -sig * ss * fs_u
+    a = v + ratio_kd * u
+    sw_z = s_z * w + s * dw
+    parts = PlanarPartials(
+        fn_z=fn_z, fn_zd=fn_zd,
+        ft_z=s_z * f_stick + s * fs_z, ft_zd=s_zd * f_stick,
+        ft_v=s_v * f_stick + s * fs_v, ft_u=s_u * f_stick + s * fs_u,
+        du_z=sw_z * a, du_zd=s_zd * w * a, du_v=s_v * w * a + sw,
+        du_u=s_u * w * a - (1.0 - sw) * ratio_kd)
+    return (f_n, f_t, du), parts
+
+
+def _ground_contact_planar_jvp(primals, tangents):
+    p, z, zd, v, u = primals
+    tp, tz, tzd, tv, tu = tangents
+    z, zd, v, u = (jnp.asarray(a) for a in (z, zd, v, u))
+    out, d = planar_partials(p, z, zd, v, u)
+
     # --- tangents (directional derivatives) with respect to the state
     def tan(t):
         return jnp.zeros_like(z) if type(t) is SymbolicZero else t
 
     tz, tzd, tv, tu = tan(tz), tan(tzd), tan(tv), tan(tu)
-    dfn = jnp.where(pressing, (dsz * stiff + sz * kn * pos) * tz + sz * dn * tzd, 0.0)
-    dfs = -dsz * spring * tz - sz * (kt * tu + dt * tv)
-    sign = jnp.sign(f_stick)
-    ds = jnp.where(slipping, (mu * dfn - s * sign * dfs) / mag_s, 0.0)
-    dft = ds * f_stick + s * dfs
-    dsw = ds * w + s * dw * tz
-    ddu = dsw * (v + ratio_kd * u) + sw * tv - (1.0 - sw) * ratio_kd * tu
-    out = (f_n, f_t, du)
-    t_out = (dfn, dft, ddu)
-    leaves = jax.tree_util.tree_leaves(tp, is_leaf=lambda x: type(x) is SymbolicZero)
-    if any(type(t) is not SymbolicZero for t in leaves):
-        tp = jax.tree_util.tree_map(
-            lambda t, x: jnp.zeros_like(jnp.asarray(x, dtype=jnp.result_type(float)))
-            if type(t) is SymbolicZero else t, tp, p,
-            is_leaf=lambda x: type(x) is SymbolicZero)
-        _, t_p = jax.jvp(lambda q: _planar_contact(q, z, zd, v, u), (p,), (tp,))
+    t_out = (d.fn_z * tz + d.fn_zd * tzd,
+             d.ft_z * tz + d.ft_zd * tzd + d.ft_v * tv + d.ft_u * tu,
+             d.du_z * tz + d.du_zd * tzd + d.du_v * tv + d.du_u * tu)
+    t_p = constants_tangent(lambda q: _planar_contact(q, z, zd, v, u), p, tp)
+    if t_p is not None:
         t_out = tuple(a + b for a, b in zip(t_out, t_p, strict=True))
     return out, t_out
+
+
+def constants_tangent(f, p, tp):
+    """For a custom JVP's rule: ``jax.jvp(f, (p,), (tp,))[1]``, the tangent of ``f(p)`` along
+    the tangent ``tp`` of the constants ``p`` (automatic differentiation), or ``None`` when
+    every leaf of ``tp`` is a symbolic zero (the constants are not differentiated); the
+    symbolic zeros among the others become zeros of their leaves' shapes."""
+    def is_zero(t):
+        return type(t) is SymbolicZero
+
+    if all(is_zero(t) for t in jax.tree_util.tree_leaves(tp, is_leaf=is_zero)):
+        return None
+    tp = jax.tree_util.tree_map(
+        lambda t, x: jnp.zeros_like(jnp.asarray(x, dtype=jnp.result_type(float)))
+        if is_zero(t) else t, tp, p, is_leaf=is_zero)
+    return jax.jvp(f, (p,), (tp,))[1]
 
 
 ground_contact_planar.defjvp(_ground_contact_planar_jvp, symbolic_zeros=True)

@@ -98,6 +98,57 @@ def test_closed_form_dynamics_is_the_general_solve_and_calls_no_lapack():
     assert "custom-call" in txt_b
 
 
+def test_dynamics_derivative_is_autodiff_in_every_contact_regime_and_for_the_parameters():
+    """The written-out JVP of :func:`hopper2d.dynamics` (the columns of M^-1 and the kept
+    coefficients of ``r' - M' ddq``) equals automatic differentiation of the matrix form in
+    flight, stick, slip and the onset band, in forward and reverse mode, with a tangent of the
+    torque; and the derivative with respect to parameters (a contact constant, a body mass, the
+    gravity) takes automatic differentiation's path and agrees too."""
+    rng = np.random.default_rng(7)
+    n = 400
+    cp = P.contact
+    y = -np.r_[rng.uniform(-1e-3, 0, n // 4), rng.uniform(0, cp.onset, n // 4),
+               rng.uniform(cp.onset, 2e-3, n // 2)]
+    q = np.c_[rng.normal(0, 0.1, n), y, rng.uniform(-4, 4, n), rng.uniform(-4, 4, n)]
+    # slow and fast sliding, so that both stick and slip occur in contact
+    dq = np.c_[rng.normal(0, 1, n) * 10.0 ** rng.uniform(-4, 0, n), rng.normal(0, 0.5, n),
+               rng.normal(0, 3, (n, 2))]
+    s = hop.HopperState(jnp.asarray(q), jnp.asarray(dq), jnp.asarray(rng.normal(0, 1e-4, n)))
+    tau = jnp.asarray(rng.normal(0, 50, n))
+
+    def flat(f, p=P):
+        def g(x, t):
+            d = f(p, hop.HopperState(x[:4], x[4:8], x[8]), t)
+            return jnp.concatenate([d.q, d.dq, d.u[None]])
+        return g
+
+    X = jnp.concatenate([s.q, s.dq, s.u[:, None]], 1)
+    Ja = jax.vmap(jax.jacfwd(flat(hop.dynamics), argnums=(0, 1)))(X, tau)
+    Jb = jax.vmap(jax.jacfwd(flat(hop.dynamics_matrix_form), argnums=(0, 1)))(X, tau)
+    Jr = jax.vmap(jax.jacrev(flat(hop.dynamics), argnums=(0, 1)))(X, tau)
+    for ja, jb, jr in zip(Ja, Jb, Jr, strict=True):
+        sc = 1 + np.abs(np.asarray(jb))
+        assert np.max(np.abs(np.asarray(ja - jb)) / sc) < 1e-9
+        assert np.max(np.abs(np.asarray(jr - jb)) / sc) < 1e-9
+    # every regime is in the sample
+    from jaxbal import contact as C
+    fn, ft, _ = jax.vmap(lambda x: jnp.stack(C._planar_contact(cp, -x[1], -x[5], x[4], x[8])))(X).T
+    slip = (fn > 0) & (jnp.abs(ft) >= cp.mu * fn * (1 - 1e-12))
+    assert int(jnp.sum(fn == 0)) > 50 and int(jnp.sum(slip)) > 20
+    assert int(jnp.sum((fn > 0) & ~slip)) > 20
+    assert int(jnp.sum((-X[:, 1] > 0) & (-X[:, 1] < cp.onset) & (fn > 0))) > 20
+
+    def with_params(dn, m2, g):
+        return P._replace(contact=cp._replace(dn=dn), body=P.body._replace(m2=m2, g=g))
+
+    theta = jnp.array([cp.dn, P.body.m2, P.body.g])
+    for x, t in zip(X[:12], tau[:12], strict=True):
+        ga = jax.jacfwd(lambda th, x=x, t=t: flat(hop.dynamics, with_params(*th))(x, t))(theta)
+        gb = jax.jacfwd(lambda th, x=x, t=t: flat(hop.dynamics_matrix_form,
+                                                   with_params(*th))(x, t))(theta)
+        np.testing.assert_allclose(ga, gb, rtol=1e-9, atol=1e-9 * float(np.max(np.abs(gb))))
+
+
 def test_planar_contact_derivative_is_autodiff_through_the_guards():
     """The written-out JVP of :func:`jaxbal.contact.ground_contact_planar` equals automatic
     differentiation of the guarded laws (2.22), (2.26)-(2.30) with both regularisations, in

@@ -190,8 +190,11 @@ def test_held_start_states_leave_the_values_and_give_the_diagonal_blocks():
     coupled = jax.jit(jax.jacfwd(lambda z: per_hop(z, True)))(z0)
     o, jac = mh.make_batch_fn(P)(jax.tree_util.tree_map(lambda a: a[None], seq))
     jac = np.asarray(jac[0])
+    # the two routes are the same derivative compiled differently (a batch of one sequence
+    # against one unbatched run), so they differ by rounding, amplified along two hops (1.2e-9
+    # relative has been seen); a structural error would show at the coupling's 10 %
     for k in range(2):
-        np.testing.assert_allclose(jac[:, k], np.asarray(held[:, k, k]), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(jac[:, k], np.asarray(held[:, k, k]), rtol=1e-8, atol=1e-12)
     np.testing.assert_array_equal(np.asarray(held[:, 0, 1]), 0.0)   # causality
     np.testing.assert_array_equal(np.asarray(held[:, 1, 0]), 0.0)   # the start held
     c = np.asarray(coupled)

@@ -22,6 +22,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxbal._fusion import keep
 from jaxbal.config import Field, read_gravity_and_table, read_toml, validate_table
 
 __all__ = [
@@ -122,7 +123,8 @@ def sincos2(a, b):
     """``(sin a, sin b, cos a, cos b)`` in one vectorised call (``cos x = sin(x + pi / 2)``).
 
     Its derivative reuses the four values (``d sin a = cos a da``, ``d cos a = -sin a da``), so a
-    forward-mode tangent costs no further trigonometric call.
+    forward-mode tangent costs no further trigonometric call; under differentiation the four
+    values are kept in one buffer (:func:`jaxbal._fusion.keep`).
     """
     sv = jnp.sin(jnp.stack([a, b, a + 0.5 * jnp.pi, b + 0.5 * jnp.pi], -1))
     # computed once and kept: without the barrier XLA recomputes the sines inside every fusion
@@ -133,7 +135,9 @@ def sincos2(a, b):
 
 @sincos2.defjvp
 def _sincos2_jvp(primals, tangents):
-    sa, sb, ca, cb = sincos2(*primals)
+    # kept in one buffer (jaxbal._fusion.keep): XLA's CPU code counts a sine as cheap and
+    # would evaluate it again inside every kernel of the tangents that reads it
+    sa, sb, ca, cb = keep(sincos2(*primals), primals[0])
     ta, tb = tangents
     return (sa, sb, ca, cb), (ca * ta, cb * tb, -sa * ta, -sb * tb)
 

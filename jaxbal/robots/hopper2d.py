@@ -20,10 +20,18 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
 
 from jaxbal._fusion import keep
 from jaxbal.config import ConfigError, Field, read_toml, validate_table
-from jaxbal.contact import CONTACT_OPTIONAL, CONTACT_SCHEMA, ContactParams, ground_contact_planar
+from jaxbal.contact import (
+    CONTACT_OPTIONAL,
+    CONTACT_SCHEMA,
+    ContactParams,
+    constants_tangent,
+    ground_contact_planar,
+    planar_partials,
+)
 from jaxbal.robots import balancer2d as b2d
 
 __all__ = [
@@ -175,36 +183,6 @@ def _block_solve_impl(c, m44, a, b, e, f, m33, m34, r0, r1, r2, r3):
 
 
 @jax.custom_jvp
-def _block_solve(c, m44, a, b, e, f, m33, m34, r0, r1, r2, r3):
-    """Solve ``M x = r`` for ``M = [[c, 0, a, e], [0, c, b, f], [a, b, m33, m34], [e, f, m34,
-    m44]]`` by block elimination (the 2x2 Schur complement of the foot block, in closed form)."""
-    return _block_solve_impl(c, m44, a, b, e, f, m33, m34, r0, r1, r2, r3)[0]
-
-
-@_block_solve.defjvp
-def _block_solve_jvp(primals, tangents):
-    # d(M^-1 r) = M^-1 (dr - dM x): the same elimination applied to the tangent right-hand side
-    c, m44, a, b, e, f, m33, m34, *_ = primals
-    x, (s11, s12, s22, det) = _block_solve_impl(*primals)
-    dc, dm44, da, db, de, df, dm33, dm34, dr0, dr1, dr2, dr3 = tangents
-    ddx, ddy, dd1, dd2 = x
-    # dM x, row by row (M symmetric)
-    v0 = dc * ddx + da * dd1 + de * dd2
-    v1 = dc * ddy + db * dd1 + df * dd2
-    v2 = da * ddx + db * ddy + dm33 * dd1 + dm34 * dd2
-    v3 = de * ddx + df * ddy + dm34 * dd1 + dm44 * dd2
-    t0, t1, t2, t3 = dr0 - v0, dr1 - v1, dr2 - v2, dr3 - v3
-    ic = 1.0 / c
-    g1 = t2 - (a * t0 + b * t1) * ic
-    g2 = t3 - (e * t0 + f * t1) * ic
-    idet = 1.0 / det
-    y1 = (s22 * g1 - s12 * g2) * idet
-    y2 = (s11 * g2 - s12 * g1) * idet
-    yx = (t0 - a * y1 - e * y2) * ic
-    yy = (t1 - b * y1 - f * y2) * ic
-    return x, (yx, yy, y1, y2)
-
-
 def dynamics(params: HopperParams, state: HopperState, tau) -> HopperState:
     """State derivative under knee torque ``tau`` (not saturated here): (4.1)–(4.4), (4.7)–(4.8).
 
@@ -218,14 +196,28 @@ def dynamics(params: HopperParams, state: HopperState, tau) -> HopperState:
     terms in matrix form (the tests check that both agree). The angles enter through
     ``sin``/``cos`` of ``q1`` and ``q2`` only (``q1 + q2`` by the angle-sum identities), taken in
     one vectorised call (:func:`sincos2`).
+
+    Its derivative with respect to the state and the torque is written out (a custom JVP,
+    :func:`_dynamics_jvp`): the tangent of the accelerations is ``M^-1 (dr - dM ddq)``, with
+    ``dr - dM ddq`` a linear combination of the tangents of ``q1, q2, dq1, dq2``, the torque
+    and the contact forces whose coefficients are computed once from the value and kept
+    (:func:`jaxbal._fusion.keep`); derivatives with respect to the parameters are left to
+    automatic differentiation.
     """
+    q, dq = state.q, state.dq
+    contact = ground_contact_planar(params.contact, -q[..., 1], -dq[..., 1], dq[..., 0], state.u)
+    return _rigid_terms(params, state, tau, contact)[0]
+
+
+def _rigid_terms(params: HopperParams, state: HopperState, tau, contact):
+    """:func:`dynamics` from the contact law's outputs ``(f_n, f_t, du)``, and the terms its
+    derivative reuses."""
     body = params.body
     k = b2d.coefficients(body)
     q, dq = state.q, state.dq
     q1, q2 = q[..., 2], q[..., 3]
     d1, d2 = dq[..., 2], dq[..., 3]
-    f_n, f_t, du = ground_contact_planar(params.contact, -q[..., 1], -dq[..., 1], dq[..., 0],
-                                         state.u)
+    f_n, f_t, du = contact
     s1, s2, c1, c2 = sincos2(q1, q2)
     # the contact forces and the sines feed most of what follows: kept in one buffer
     # (jaxbal._fusion; docs/performance.md)
@@ -246,8 +238,107 @@ def dynamics(params: HopperParams, state: HopperState, tau) -> HopperState:
     r1 = f_n + k.c4 * s1 * d1 * d1 + k.c5 * s12 * d12 * d12 - k.c * g
     r2 = k.c3 * s2 * d2 * (2.0 * d1 + d2) - g * b
     r3 = tau - k.c3 * s2 * d1 * d1 - k.c5 * g * c12
-    ddx, ddy, dd1, dd2 = _block_solve(k.c, k.c2, a, b, e, f, m33, m34, r0, r1, r2, r3)
-    return HopperState(q=dq, dq=jnp.stack([ddx, ddy, dd1, dd2], -1), u=du)
+    x, schur = _block_solve_impl(k.c, k.c2, a, b, e, f, m33, m34, r0, r1, r2, r3)
+    out = HopperState(q=dq, dq=jnp.stack(x, -1), u=du)
+    return out, dict(k=k, g=g, s1=s1, s2=s2, c1=c1, c2=c2, c12=c12, s12=s12, d1=d1, d2=d2,
+                     d12=d12, a=a, b=b, e=e, f=f, x=x, schur=schur)
+
+
+def _zero_if_symbolic(t, like):
+    return jnp.zeros_like(like) if type(t) is SymbolicZero else t
+
+
+def _dynamics_jvp(primals, tangents):
+    """Tangent of :func:`dynamics` (forward mode; reverse mode transposes it).
+
+    ``ddq' = M^-1 (r' - M' ddq)``. With ``w = r' - M' ddq`` written out from (4.1)-(4.4),
+
+    * ``w_0 = f_x' + a_1 q1' + a_12 (q1' + q2') + b_1 dq1' + b_12 (dq1' + dq2')``, where
+      ``a_1 = c4 (cos q1 ddq1 - sin q1 dq1^2)``, ``a_12 = c5 (cos q12 (ddq1 + ddq2) - sin q12
+      dq12^2)``, ``b_1 = 2 c4 cos q1 dq1``, ``b_12 = 2 c5 cos q12 dq12`` (``q12 = q1 + q2``);
+    * ``w_1`` the same with sine and cosine exchanged (``g_1 = c4 (cos q1 dq1^2 + sin q1
+      ddq1)``, ...) and ``f_y'``;
+    * ``w_2 = e_1 q1' + e_12 (q1' + q2') + e_2 q2' + 2 c3 sin q2 (dq2 dq1' + dq12 dq2')``,
+      ``e_1 = c4 (g sin q1 + cos q1 ddx + sin q1 ddy)``, ``e_12`` likewise with c5 and q12,
+      ``e_2 = c3 (cos q2 dq2 (2 dq1 + dq2) + sin q2 (2 ddq1 + ddq2))``;
+    * ``w_3 = tau' + e_12 (q1' + q2') + z_2 q2' - 2 c3 sin q2 dq1 dq1'``, ``z_2 = c3 (sin q2
+      ddq1 - cos q2 dq1^2)``,
+
+    the tangent is ``ddq' = sum_j w_j m_j`` with ``m_j`` the columns of ``M^-1`` (by blocks:
+    ``S^-1`` for the joints, ``-A S^-1 / c`` across, ``I / c + A S^-1 A^T / c^2`` for the
+    foot). The value side computes, once per evaluation, ``m_0, m_1, m_3`` and the four
+    vectors ``sum_i (dw_i / dv) m_i`` for ``v = q1', q2', dq1', dq2'``, and keeps them in one
+    buffer (:func:`jaxbal._fusion.keep`); each tangent is then seven 4-vector products. The
+    contact forces' tangents are those of :func:`jaxbal.contact.planar_partials`. Derivatives
+    with respect to the parameters are left to automatic differentiation.
+    """
+    params, state, tau = primals
+    t_params, t_state, t_tau = tangents
+    q, dq, u = state.q, state.dq, state.u
+    contact, cp = planar_partials(params.contact, -q[..., 1], -dq[..., 1], dq[..., 0], u,
+                                  anchor=u)
+    out, tm = _rigid_terms(params, state, tau, contact)
+    k, g = tm["k"], tm["g"]
+    s1, s2, c1, c2, c12, s12 = (tm[n] for n in ("s1", "s2", "c1", "c2", "c12", "s12"))
+    d1, d2, d12 = tm["d1"], tm["d2"], tm["d12"]
+    ddx, ddy, dd1, dd2 = tm["x"]
+    s11, s12m, s22, det = tm["schur"]
+    a, b, e, f = tm["a"], tm["b"], tm["e"], tm["f"]
+    c3, c4, c5 = k.c3, k.c4, k.c5
+    dds = dd1 + dd2
+    a1, a12 = c4 * (c1 * dd1 - s1 * d1 * d1), c5 * (c12 * dds - s12 * d12 * d12)
+    g1, g12 = c4 * (c1 * d1 * d1 + s1 * dd1), c5 * (c12 * d12 * d12 + s12 * dds)
+    e1 = c4 * (g * s1 + c1 * ddx + s1 * ddy)
+    e12 = c5 * (g * s12 + c12 * ddx + s12 * ddy)
+    e2 = c3 * (c2 * d2 * (2.0 * d1 + d2) + s2 * (dd1 + dds))
+    z2 = c3 * (s2 * dd1 - c2 * d1 * d1)
+    b1, b12 = 2.0 * c4 * c1 * d1, 2.0 * c5 * c12 * d12
+    h1, h12 = 2.0 * c4 * s1 * d1, 2.0 * c5 * s12 * d12
+    k1, k2 = 2.0 * c3 * s2 * d1, 2.0 * c3 * s2 * d2
+    # the columns of M^-1
+    ic, idet = 1.0 / k.c, 1.0 / det
+    p11, p12, p22 = s22 * idet, -s12m * idet, s11 * idet
+    mx1, mx2 = -ic * (a * p11 + e * p12), -ic * (a * p12 + e * p22)
+    my1, my2 = -ic * (b * p11 + f * p12), -ic * (b * p12 + f * p22)
+    mxx = ic - ic * (mx1 * a + mx2 * e)
+    mxy = -ic * (mx1 * b + mx2 * f)
+    myy = ic - ic * (my1 * b + my2 * f)
+    m0 = jnp.stack([mxx, mxy, mx1, mx2], -1)
+    m1 = jnp.stack([mxy, myy, my1, my2], -1)
+    m2 = jnp.stack([mx1, my1, p11, p12], -1)
+    m3 = jnp.stack([mx2, my2, p12, p22], -1)
+
+    def ex(v):
+        return v[..., None]
+
+    j_q1 = ex(a1 + a12) * m0 + ex(g1 + g12) * m1 + ex(e1 + e12) * m2 + ex(e12) * m3
+    j_q2 = ex(a12) * m0 + ex(g12) * m1 + ex(e12 + e2) * m2 + ex(e12 + z2) * m3
+    j_d1 = ex(b1 + b12) * m0 + ex(h1 + h12) * m1 + ex(k2) * m2 - ex(k1) * m3
+    j_d2 = ex(b12) * m0 + ex(h12) * m1 + ex(2.0 * c3 * s2 * d12) * m2
+    # kept in buffers of at most eight entries: XLA's CPU code fuses a concatenation of up
+    # to eight values into one kernel, and splits a longer one into a kernel per value
+    m0, m1, m3, j_q1, j_q2, j_d1, j_d2 = keep((m0, m1, m3, j_q1, j_q2, j_d1, j_d2), ex(u))
+    cp = type(cp)(*(keep(tuple(cp)[:5], u) + keep(tuple(cp)[5:], u)))
+    t_q = _zero_if_symbolic(t_state.q, q)
+    t_dq = _zero_if_symbolic(t_state.dq, dq)
+    t_u = _zero_if_symbolic(t_state.u, u)
+    t_tau = _zero_if_symbolic(t_tau, tau + 0.0 * u)
+    ty, t1, t2 = t_q[..., 1], t_q[..., 2], t_q[..., 3]
+    tvx, tvy, td1, td2 = t_dq[..., 0], t_dq[..., 1], t_dq[..., 2], t_dq[..., 3]
+    # the contact law's tangents (z = -y, z' = -vy, v_t = vx)
+    dfn = -(cp.fn_z * ty + cp.fn_zd * tvy)
+    dft = cp.ft_v * tvx + cp.ft_u * t_u - (cp.ft_z * ty + cp.ft_zd * tvy)
+    ddu = cp.du_v * tvx + cp.du_u * t_u - (cp.du_z * ty + cp.du_zd * tvy)
+    t_ddq = (ex(dft) * m0 + ex(dfn) * m1 + ex(t_tau) * m3 + ex(t1) * j_q1 + ex(t2) * j_q2
+             + ex(td1) * j_d1 + ex(td2) * j_d2)
+    t_out = HopperState(q=t_dq, dq=t_ddq, u=ddu)
+    t_p = constants_tangent(lambda p: dynamics.fun(p, state, tau), params, t_params)
+    if t_p is not None:
+        t_out = jax.tree_util.tree_map(jnp.add, t_out, t_p)
+    return out, t_out
+
+
+dynamics.defjvp(_dynamics_jvp, symbolic_zeros=True)
 
 
 def dynamics_matrix_form(params: HopperParams, state: HopperState, tau) -> HopperState:

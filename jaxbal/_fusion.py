@@ -4,7 +4,8 @@ cosine the compiler can vectorise.
 XLA compiles a loop body into a sequence of fused kernels. A *cheap* intermediate value (a
 product, a sum, a select) that several kernels read is recomputed inside each of them, together
 with every cheap value it depends on, back to the last *expensive* operation (a division, a
-square root, a sine), whose result is kept in a buffer. In the hopper's dynamics the contact
+square root), whose result is kept in a buffer. A float64 sine counts as cheap there: it is
+evaluated again (a call to the math library each time) in every kernel that reads it. In the hopper's dynamics the contact
 forces and the joint-angle sines feed a dozen such kernels per RK4 stage, and the recomputation
 made the plant's loop body about three times longer than its arithmetic.
 
@@ -17,7 +18,10 @@ consumer recomputed the values again (in the 3D balancer's dynamics, the ten sin
 times per RK4 stage). ``x / 1`` is exact in IEEE arithmetic, so finite values are unchanged, bit
 for bit, wherever ``anchor`` is finite (a non-finite value or anchor gives NaN: the state has
 diverged then, and the rollouts flag it). Its derivative is the
-tangent packed the same way. Where it helps is measured, not assumed
+tangent packed the same way. A buffer of up to eight values is built by one kernel; XLA splits
+the concatenation of more than eight scalars into a kernel per value, each recomputing its
+inputs, so loops of scalar code keep at most eight values per call. Where it helps is measured,
+not assumed
 (``benchmarks/contact_throughput.py``; docs/performance.md): applied elsewhere it can as well
 make a loop slower.
 

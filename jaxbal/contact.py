@@ -77,6 +77,10 @@ __all__ = [
     "friction_1d",
     "ground_contact_3d",
     "ground_contact_planar",
+    "PlanarPartials",
+    "planar_partials",
+    "constants_tangent",
+    "zero_if_symbolic",
     "Material",
     "MATERIAL_SCHEMA",
     "load_materials",
@@ -460,10 +464,7 @@ def _ground_contact_planar_jvp(primals, tangents):
     out, d = planar_partials(p, z, zd, v, u)
 
     # --- tangents (directional derivatives) with respect to the state
-    def tan(t):
-        return jnp.zeros_like(z) if type(t) is SymbolicZero else t
-
-    tz, tzd, tv, tu = tan(tz), tan(tzd), tan(tv), tan(tu)
+    tz, tzd, tv, tu = (zero_if_symbolic(t, z) for t in (tz, tzd, tv, tu))
     t_out = (d.fn_z * tz + d.fn_zd * tzd,
              d.ft_z * tz + d.ft_zd * tzd + d.ft_v * tv + d.ft_u * tu,
              d.du_z * tz + d.du_zd * tzd + d.du_v * tv + d.du_u * tu)
@@ -471,6 +472,11 @@ def _ground_contact_planar_jvp(primals, tangents):
     if t_p is not None:
         t_out = tuple(a + b for a, b in zip(t_out, t_p, strict=True))
     return out, t_out
+
+
+def zero_if_symbolic(t, like):
+    """A custom JVP rule's tangent ``t``, or zeros like ``like`` where it is a symbolic zero."""
+    return jnp.zeros_like(like) if type(t) is SymbolicZero else t
 
 
 def constants_tangent(f, p, tp):
@@ -484,8 +490,8 @@ def constants_tangent(f, p, tp):
     if all(is_zero(t) for t in jax.tree_util.tree_leaves(tp, is_leaf=is_zero)):
         return None
     tp = jax.tree_util.tree_map(
-        lambda t, x: jnp.zeros_like(jnp.asarray(x, dtype=jnp.result_type(float)))
-        if is_zero(t) else t, tp, p, is_leaf=is_zero)
+        lambda t, x: zero_if_symbolic(t, jnp.asarray(x, dtype=jnp.result_type(float))), tp, p,
+        is_leaf=is_zero)
     return jax.jvp(f, (p,), (tp,))[1]
 
 

@@ -20,7 +20,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax.custom_derivatives import SymbolicZero
 
 from jaxbal._fusion import keep
 from jaxbal.config import ConfigError, Field, read_toml, validate_table
@@ -31,6 +30,7 @@ from jaxbal.contact import (
     constants_tangent,
     ground_contact_planar,
     planar_partials,
+    zero_if_symbolic,
 )
 from jaxbal.robots import balancer2d as b2d
 
@@ -244,10 +244,6 @@ def _rigid_terms(params: HopperParams, state: HopperState, tau, contact):
                      d12=d12, a=a, b=b, e=e, f=f, x=x, schur=schur)
 
 
-def _zero_if_symbolic(t, like):
-    return jnp.zeros_like(like) if type(t) is SymbolicZero else t
-
-
 def _dynamics_jvp(primals, tangents):
     """Tangent of :func:`dynamics` (forward mode; reverse mode transposes it).
 
@@ -315,14 +311,13 @@ def _dynamics_jvp(primals, tangents):
     j_q2 = ex(a12) * m0 + ex(g12) * m1 + ex(e12 + e2) * m2 + ex(e12 + z2) * m3
     j_d1 = ex(b1 + b12) * m0 + ex(h1 + h12) * m1 + ex(k2) * m2 - ex(k1) * m3
     j_d2 = ex(b12) * m0 + ex(h12) * m1 + ex(2.0 * c3 * s2 * d12) * m2
-    # kept in buffers of at most eight entries: XLA's CPU code fuses a concatenation of up
-    # to eight values into one kernel, and splits a longer one into a kernel per value
+    # kept in buffers of at most eight entries (jaxbal._fusion: a longer one is split)
     m0, m1, m3, j_q1, j_q2, j_d1, j_d2 = keep((m0, m1, m3, j_q1, j_q2, j_d1, j_d2), ex(u))
     cp = type(cp)(*(keep(tuple(cp)[:5], u) + keep(tuple(cp)[5:], u)))
-    t_q = _zero_if_symbolic(t_state.q, q)
-    t_dq = _zero_if_symbolic(t_state.dq, dq)
-    t_u = _zero_if_symbolic(t_state.u, u)
-    t_tau = _zero_if_symbolic(t_tau, tau + 0.0 * u)
+    t_q = zero_if_symbolic(t_state.q, q)
+    t_dq = zero_if_symbolic(t_state.dq, dq)
+    t_u = zero_if_symbolic(t_state.u, u)
+    t_tau = zero_if_symbolic(t_tau, tau + 0.0 * u)
     ty, t1, t2 = t_q[..., 1], t_q[..., 2], t_q[..., 3]
     tvx, tvy, td1, td2 = t_dq[..., 0], t_dq[..., 1], t_dq[..., 2], t_dq[..., 3]
     # the contact law's tangents (z = -y, z' = -vy, v_t = vx)
